@@ -1,0 +1,5 @@
+import sys
+
+from sgn.cli import main
+
+sys.exit(main())

@@ -1,0 +1,18 @@
+"""Hash-based sparse 3D convolution and scatter ops (C++ extension ``sgn._C``, torch fallback).
+
+>>> x = SparseTensor(features, coords, spatial_shape=(128, 128, 16), batch_size=2)
+>>> y = SubMConv3d(16, 32, kernel_size=3)(x)          # same sites, 32 channels
+>>> z = SparseConv3d(32, 64, 3, stride=2, padding=1, indice_key="down1")(y)
+>>> u = SparseInverseConv3d(64, 32, 3, indice_key="down1")(z)   # back at y's sites
+"""
+
+from sgn.sparse.functional import (KernelMap, conv_with_map, scatter_max, scatter_mean, scatter_sum,
+                                   unique_coords)
+from sgn.sparse.modules import SparseConv3d, SparseInverseConv3d, SubMConv3d
+from sgn.sparse.ops import backend_info, get_backend, set_backend
+from sgn.sparse.tensor import SparseTensor
+
+__all__ = [
+    "SparseTensor", "SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "KernelMap", "conv_with_map",
+    "scatter_sum", "scatter_mean", "scatter_max", "unique_coords", "set_backend", "get_backend", "backend_info",
+]

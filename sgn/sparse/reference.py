@@ -1,0 +1,163 @@
+"""Pure-PyTorch reference backend of the sparse ops.
+
+Runs on any device (it is the CUDA fallback until CUDA kernels exist) and is the
+second implementation the C++ backend is tested against. Kernel maps are built by
+sorting packed coordinate keys and ``searchsorted``; convolutions are
+gather (``index_select``) - ``mm`` - scatter (``index_add``) per kernel offset.
+
+Every function here has the same signature and semantics as its C++ twin in
+``csrc/`` (registered as ``torch.ops.sgn.<name>``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sgn.sparse.geometry import decode_keys, encode_keys, kernel_offsets
+
+
+def _sorted_keys(keys: torch.Tensor, coords: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    sorted_keys, order = torch.sort(keys)
+    if sorted_keys.numel() > 1:
+        dup = (sorted_keys[1:] == sorted_keys[:-1]).nonzero()
+        if dup.numel():
+            rows = order[dup[0, 0]].item(), order[dup[0, 0] + 1].item()
+            c = coords[rows[0]].tolist()
+            raise RuntimeError(
+                f"sgn: duplicate coordinate (b, x, y, z) = {tuple(c)} in coords rows {min(rows)} and {max(rows)}")
+    return sorted_keys, order
+
+
+def _lookup(sorted_keys: torch.Tensor, order: torch.Tensor, query: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Row index of each query key in the table, -1 where absent or not ``valid``."""
+    if sorted_keys.numel() == 0:
+        return torch.full_like(query, -1)
+    pos = torch.searchsorted(sorted_keys, query).clamp_(max=sorted_keys.numel() - 1)
+    hit = valid & (sorted_keys[pos] == query)
+    return torch.where(hit, order[pos], torch.full_like(pos, -1))
+
+
+def subm_map(coords: torch.Tensor, spatial_shape: list[int], batch_size: int,
+             kernel_size: list[int], dilation: list[int]) -> torch.Tensor:
+    """Submanifold kernel map: ``nbr [N, K] int32``, input row of site i's neighbour at offset k, or -1."""
+    n = coords.shape[0]
+    offsets = kernel_offsets(kernel_size, dilation, centred=True, device=coords.device)  # [K, 3]
+    c = coords.long()
+    keys = encode_keys(c, spatial_shape, batch_size)
+    sk, order = _sorted_keys(keys, coords)
+    shape = torch.tensor(spatial_shape, device=coords.device)
+    nbr = torch.empty(n, offsets.shape[0], dtype=torch.long, device=coords.device)
+    for k in range(offsets.shape[0]):
+        q = c.clone()
+        q[:, 1:] += offsets[k]
+        valid = ((q[:, 1:] >= 0) & (q[:, 1:] < shape)).all(1)
+        qk = encode_keys(q.clamp(min=0), spatial_shape, batch_size)
+        nbr[:, k] = _lookup(sk, order, qk, valid)
+    return nbr.int()
+
+
+def conv_map(coords: torch.Tensor, spatial_shape: list[int], batch_size: int, kernel_size: list[int],
+             stride: list[int], padding: list[int], dilation: list[int],
+             out_shape: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Strided (generalized) conv map: output sites are the dense output sites whose receptive
+    field holds an active input. Returns ``(out_coords [M, 4] int32`` sorted by (b, x, y, z),
+    ``nbr [M, K] int32)``."""
+    device = coords.device
+    offsets = kernel_offsets(kernel_size, dilation, centred=False, device=device)  # [K, 3] = k * d
+    c = coords.long()
+    st = torch.tensor(stride, device=device)
+    pad = torch.tensor(padding, device=device)
+    oshape = torch.tensor(out_shape, device=device)
+    cand = []
+    for k in range(offsets.shape[0]):
+        num = c[:, 1:] + pad - offsets[k]
+        o = torch.div(num, st, rounding_mode="floor")
+        ok = ((num % st) == 0).all(1) & ((o >= 0) & (o < oshape)).all(1)
+        cand.append(torch.cat([c[ok, :1], o[ok]], 1))
+    cand = torch.cat(cand, 0) if cand else c.new_zeros(0, 4)
+    out_keys = torch.unique(encode_keys(cand, out_shape, batch_size))  # sorted
+    out = decode_keys(out_keys, out_shape, batch_size)
+    in_keys = encode_keys(c, spatial_shape, batch_size)
+    sk, order = _sorted_keys(in_keys, coords)
+    shape = torch.tensor(spatial_shape, device=device)
+    nbr = torch.empty(out.shape[0], offsets.shape[0], dtype=torch.long, device=device)
+    for k in range(offsets.shape[0]):
+        p = out.clone()
+        p[:, 1:] = out[:, 1:] * st - pad + offsets[k]
+        valid = ((p[:, 1:] >= 0) & (p[:, 1:] < shape)).all(1)
+        nbr[:, k] = _lookup(sk, order, encode_keys(p.clamp(min=0), spatial_shape, batch_size), valid)
+    return out.int(), nbr.int()
+
+
+def invert_map(nbr: torch.Tensor, n_in: int) -> torch.Tensor:
+    """Transpose of a kernel map: ``[n_in, K]`` with the output row that reads input j at offset k."""
+    out = torch.full((n_in, nbr.shape[1]), -1, dtype=torch.int32, device=nbr.device)
+    rows, ks = (nbr >= 0).nonzero(as_tuple=True)
+    out[nbr[rows, ks].long(), ks] = rows.int()
+    return out
+
+
+def conv_forward(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, nbr: torch.Tensor,
+                 centre: int) -> torch.Tensor:
+    """``out[i] = bias + sum_k x[nbr[i, k]] @ weight[k]``; x ``[N_in, Cin]``, weight ``[K, Cin, Cout]``,
+    nbr ``[N_out, K]``; ``centre`` >= 0 names an offset with ``nbr[:, centre] == arange``."""
+    n_out = nbr.shape[0]
+    out = x.new_zeros(n_out, weight.shape[2])
+    if bias is not None:
+        out += bias
+    for k in range(weight.shape[0]):
+        if k == centre:
+            out += x @ weight[k]
+            continue
+        rows = (nbr[:, k] >= 0).nonzero().squeeze(1)
+        if rows.numel():
+            out.index_add_(0, rows, x.index_select(0, nbr[rows, k].long()) @ weight[k])
+    return out
+
+
+def conv_weight_grad(x: torch.Tensor, grad_out: torch.Tensor, nbr: torch.Tensor, centre: int) -> torch.Tensor:
+    """``dW[k] = sum_i x[nbr[i, k]]^T grad_out[i]`` -> ``[K, Cin, Cout]``."""
+    k_total = nbr.shape[1]
+    gw = x.new_zeros(k_total, x.shape[1], grad_out.shape[1])
+    for k in range(k_total):
+        if k == centre:
+            gw[k] = x.t() @ grad_out
+            continue
+        rows = (nbr[:, k] >= 0).nonzero().squeeze(1)
+        if rows.numel():
+            gw[k] = x.index_select(0, nbr[rows, k].long()).t() @ grad_out.index_select(0, rows)
+    return gw
+
+
+def scatter_sum(src: torch.Tensor, index: torch.Tensor, dim_size: int) -> torch.Tensor:
+    out = src.new_zeros(dim_size, src.shape[1])
+    return out.index_add_(0, index, src)
+
+
+def scatter_count(index: torch.Tensor, dim_size: int) -> torch.Tensor:
+    return torch.bincount(index, minlength=dim_size)[:dim_size]
+
+
+def scatter_max(src: torch.Tensor, index: torch.Tensor, dim_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-slot max over rows; argmax = first row attaining it; empty slots: 0 and argmax ``N``."""
+    n, c = src.shape
+    idx = index.unsqueeze(1).expand(n, c)
+    vals = src.new_full((dim_size, c), float("-inf")).scatter_reduce(0, idx, src, "amax", include_self=True)
+    rows = torch.arange(n, device=src.device).unsqueeze(1).expand(n, c)
+    is_max = src == vals.gather(0, idx)
+    cand = torch.where(is_max, rows, torch.full_like(rows, n))
+    arg = torch.full((dim_size, c), n, dtype=torch.long, device=src.device).scatter_reduce(
+        0, idx, cand, "amin", include_self=True)
+    vals = torch.where(arg == n, torch.zeros_like(vals), vals)
+    return vals, arg
+
+
+def unique_coords(coords: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    if coords.shape[0] == 0:
+        e = torch.zeros(0, dtype=torch.long, device=coords.device)
+        return coords.new_zeros(0, 4), e, e.clone()
+    c = coords.long()
+    extent = (c.max(0).values + 1).tolist()
+    keys = encode_keys(c, extent[1:], extent[0])
+    uk, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+    return decode_keys(uk, extent[1:], extent[0]).to(coords.dtype), inverse, counts
