@@ -1,0 +1,203 @@
+"""Image encoder: ResNet-18/50 (torchvision state-dict layout) and the 1-level FPN neck (SPEC §3).
+
+The ResNet is written here so that no torchvision dependency is needed; its parameter
+names equal torchvision's (``conv1``, ``bn1``, ``layer1.0.conv1``, ``layer1.0.downsample.0``,
+...), so an ImageNet checkpoint such as ``resnet50-19c8e357.pth`` loads directly from a
+local path. The classifier (``fc``) is not built; its keys are ignored when loading.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+
+log = logging.getLogger(__name__)
+
+_LAYERS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3), 50: (3, 4, 6, 3), 101: (3, 4, 23, 3)}
+
+
+class BasicBlock(nn.Module):
+    expansion = 1
+
+    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(inplanes, planes, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(planes, planes, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class Bottleneck(nn.Module):
+    """torchvision "pytorch style" bottleneck: the stride sits on the 3x3 conv."""
+
+    expansion = 4
+
+    def __init__(self, inplanes: int, planes: int, stride: int = 1, downsample: nn.Module | None = None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(inplanes, planes, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.conv2 = nn.Conv2d(planes, planes, 3, stride, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes)
+        self.conv3 = nn.Conv2d(planes, planes * 4, 1, bias=False)
+        self.bn3 = nn.BatchNorm2d(planes * 4)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.relu(self.bn2(self.conv2(out)))
+        out = self.bn3(self.conv3(out))
+        return self.relu(out + identity)
+
+
+class ResNet(nn.Module):
+    """ResNet with all four stages; ``forward`` returns the outputs of the requested stages.
+
+    ``width`` scales every stage (64 = torchvision); smaller widths keep the architecture
+    and the key names for CPU-sized test models.
+    """
+
+    def __init__(self, depth: int = 50, width: int = 64, out_indices: Sequence[int] = (3,)):
+        super().__init__()
+        if depth not in _LAYERS:
+            raise ValueError(f"backbone depth must be one of {sorted(_LAYERS)}, got {depth}")
+        block = Bottleneck if depth >= 50 else BasicBlock
+        self.depth = depth
+        self.out_indices = tuple(int(i) for i in out_indices)
+        if not all(1 <= i <= 4 for i in self.out_indices):
+            raise ValueError(f"backbone out_indices must be in 1..4, got {self.out_indices}")
+        self.inplanes = width
+        self.conv1 = nn.Conv2d(3, width, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        layers = _LAYERS[depth]
+        self.layer1 = self._make_layer(block, width, layers[0], 1)
+        self.layer2 = self._make_layer(block, width * 2, layers[1], 2)
+        self.layer3 = self._make_layer(block, width * 4, layers[2], 2)
+        self.layer4 = self._make_layer(block, width * 8, layers[3], 2)
+        self.stage_channels = [width * m * block.expansion for m in (1, 2, 4, 8)]
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+
+    def _make_layer(self, block: type, planes: int, blocks: int, stride: int) -> nn.Sequential:
+        downsample = None
+        if stride != 1 or self.inplanes != planes * block.expansion:
+            downsample = nn.Sequential(
+                nn.Conv2d(self.inplanes, planes * block.expansion, 1, stride, bias=False),
+                nn.BatchNorm2d(planes * block.expansion),
+            )
+        layers = [block(self.inplanes, planes, stride, downsample)]
+        self.inplanes = planes * block.expansion
+        layers += [block(self.inplanes, planes) for _ in range(1, blocks)]
+        return nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """x [N, 3, H, W] -> list of stage outputs [N, C_i, H/2^(i+1), W/2^(i+1)] for i in out_indices.
+
+        Stages above the highest requested one are not run (stage 4 of SGN is built, never run).
+        """
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        outs = []
+        last = max(self.out_indices)
+        for i, layer in enumerate((self.layer1, self.layer2, self.layer3, self.layer4), start=1):
+            if i > last:
+                break
+            x = layer(x)
+            if i in self.out_indices:
+                outs.append(x)
+        return outs
+
+
+class FPN(nn.Module):
+    """1-level FPN of mmdet (lateral 1x1 + output 3x3, both with bias, no norm / activation)."""
+
+    def __init__(self, in_channels: Sequence[int], out_channels: int):
+        super().__init__()
+        self.lateral_convs = nn.ModuleList(nn.Conv2d(c, out_channels, 1) for c in in_channels)
+        self.fpn_convs = nn.ModuleList(nn.Conv2d(out_channels, out_channels, 3, padding=1) for _ in in_channels)
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+
+    def forward(self, feats: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+        """feats: list of [N, C_i, H_i, W_i] (fine to coarse) -> list of [N, C, H_i, W_i]."""
+        lat = [conv(f) for conv, f in zip(self.lateral_convs, feats)]
+        for i in range(len(lat) - 1, 0, -1):
+            lat[i - 1] = lat[i - 1] + nn.functional.interpolate(lat[i], size=lat[i - 1].shape[-2:], mode="nearest")
+        return [conv(f) for conv, f in zip(self.fpn_convs, lat)]
+
+
+class ImageEncoder(nn.Module):
+    """ResNet + FPN; the first output level (stride 2^(out_index+1)) feeds the view transform.
+
+    Frozen as in SPEC §3: stem and stages 1..``frozen_stages`` get ``requires_grad=False``;
+    every backbone BatchNorm stays in eval mode and its affine parameters are not trained.
+    """
+
+    def __init__(self, depth: int = 50, width: int = 64, out_indices: Sequence[int] = (3,), out_channels: int = 128,
+                 frozen_stages: int = 1, norm_eval: bool = True, pretrained: str | None = None):
+        super().__init__()
+        self.backbone = ResNet(depth, width, out_indices)
+        self.neck = FPN([self.backbone.stage_channels[i - 1] for i in self.backbone.out_indices], out_channels)
+        self.stride = 2 ** (min(self.backbone.out_indices) + 1)
+        self.frozen_stages = frozen_stages
+        self.norm_eval = norm_eval
+        if pretrained:
+            load_backbone_weights(self.backbone, pretrained)
+        self._freeze()
+
+    def _freeze(self) -> None:
+        frozen = [self.backbone.conv1, self.backbone.bn1]
+        frozen += [getattr(self.backbone, f"layer{i}") for i in range(1, self.frozen_stages + 1)]
+        for m in frozen:
+            for p in m.parameters():
+                p.requires_grad_(False)
+        if self.norm_eval:
+            for m in self.backbone.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    for p in m.parameters():
+                        p.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> "ImageEncoder":
+        super().train(mode)
+        if mode and self.norm_eval:
+            for m in self.backbone.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
+        return self
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:
+        """img [N, 3, H, W] -> [N, C, ceil(H/stride), ceil(W/stride)]."""
+        return self.neck(self.backbone(img))[0]
+
+
+def load_backbone_weights(backbone: ResNet, path: str) -> None:
+    """Load a torchvision (or mmcv-wrapped) ResNet checkpoint from a local file."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"pretrained backbone weights not found: {path}")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    state = {k[len("backbone."):] if k.startswith("backbone.") else k: v for k, v in state.items()}
+    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    missing, unexpected = backbone.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"backbone checkpoint {path} does not match ResNet-{backbone.depth}: "
+                         f"missing {sorted(missing)[:5]}..., unexpected {sorted(unexpected)[:5]}...")
+    log.info("loaded backbone weights from %s", path)

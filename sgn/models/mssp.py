@@ -1,0 +1,124 @@
+"""Multi-scale semantic propagation: anisotropic MPAC blocks, ASPP and SDB (SPEC §8.1, §8.2).
+
+The dense blocks follow the reference (``Conv3d`` with (1,1,k), (1,k,1), (k,1,1) kernels).
+``SparseMPAC`` is the same block on a sparse tensor, built on ``SubMConv3d`` with
+anisotropic kernels; on the active sites of a fully active tensor it equals ``MPAC``, and
+it loads ``MPAC``'s state dict through :meth:`SparseMPAC.from_dense`.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+class MPAC(nn.Module):
+    """Mixture of anisotropic convolutions with residual (SPEC §8.1 step 2); ``[B,c,X,Y,Z]`` -> same."""
+
+    def __init__(self, channels: int, kernels: Sequence[int] = (3, 5, 7)):
+        super().__init__()
+        self.channels = channels
+        self.kernels = tuple(kernels)
+        n = len(self.kernels)
+        c = channels
+        self.conv_mx = nn.Conv3d(c, 3 * n, 1, bias=False)
+        self.conv_1x1xk = nn.ModuleList(nn.Conv3d(c, c, (1, 1, k), padding=(0, 0, k // 2)) for k in self.kernels)
+        self.conv_1xkx1 = nn.ModuleList(nn.Conv3d(c, c, (1, k, 1), padding=(0, k // 2, 0)) for k in self.kernels)
+        self.conv_kx1x1 = nn.ModuleList(nn.Conv3d(c, c, (k, 1, 1), padding=(k // 2, 0, 0)) for k in self.kernels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, c, X, Y, Z] -> [B, c, X, Y, Z]."""
+        B, _, X, Y, Z = x.shape
+        n = len(self.kernels)
+        w = torch.softmax(self.conv_mx(x).view(B, 3, n, 1, X, Y, Z), dim=2)  # group g, kernel i
+        y = x
+        for group, convs in ((2, self.conv_1x1xk), (1, self.conv_1xkx1), (0, self.conv_kx1x1)):
+            acc = None
+            for i, conv in enumerate(convs):
+                term = w[:, group, i] * F.relu(conv(y))
+                acc = term if acc is None else acc + term
+            y = acc
+        return F.relu(y + x)
+
+
+class ASPP(nn.Module):
+    """1x1 reduce to c/2, three dilated 3x3x3 branches (1, 2, 4), 1x1 fusion + ReLU; ``[B,c,...]`` -> same."""
+
+    def __init__(self, channels: int, dilations: Sequence[int] = (1, 2, 4)):
+        super().__init__()
+        c = channels // 2
+        self.dilations = tuple(dilations)
+        self.reduce = nn.Conv3d(channels, c, 1)
+        for d in self.dilations:
+            setattr(self, f"aspp_{d}", nn.Conv3d(c, c, 3, padding=d, dilation=d))
+        self.fusion = nn.Conv3d(c * len(self.dilations), channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, c, X, Y, Z] -> [B, c, X, Y, Z]."""
+        r = self.reduce(x)
+        branches = [getattr(self, f"aspp_{d}")(r) for d in self.dilations]
+        return F.relu(self.fusion(torch.cat(branches, 1)))
+
+
+class SDB(nn.Module):
+    """SDB(c_in -> c, depth): conv_in 3x3x3, ``depth`` MPAC blocks, ASPP (SPEC §8.1)."""
+
+    def __init__(self, in_channels: int, channels: int, depth: int = 3, kernels: Sequence[int] = (3, 5, 7)):
+        super().__init__()
+        self.conv_in = nn.Conv3d(in_channels, channels, 3, padding=1)
+        self.diffusion = nn.Sequential(*[MPAC(channels, kernels) for _ in range(depth)])
+        self.aspp = ASPP(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, c_in, X, Y, Z] -> [B, c, X, Y, Z]."""
+        return self.aspp(self.diffusion(self.conv_in(x)))
+
+
+class SparseMPAC(nn.Module):
+    """MPAC on a sparse tensor: the nine directional convs are anisotropic ``SubMConv3d``.
+
+    Submanifold convs only read active neighbours, so on a tensor whose active set is the
+    whole grid this equals the dense :class:`MPAC` (zero padding = absent sites).
+    """
+
+    def __init__(self, channels: int, kernels: Sequence[int] = (3, 5, 7), indice_key: str | None = None):
+        super().__init__()
+        from sgn.sparse import SubMConv3d
+
+        self.channels = channels
+        self.kernels = tuple(kernels)
+        c = channels
+        self.conv_mx = nn.Linear(c, 3 * len(self.kernels), bias=False)
+        key = indice_key or "mpac"
+        self.conv_1x1xk = nn.ModuleList(SubMConv3d(c, c, (1, 1, k), indice_key=f"{key}_z{k}") for k in self.kernels)
+        self.conv_1xkx1 = nn.ModuleList(SubMConv3d(c, c, (1, k, 1), indice_key=f"{key}_y{k}") for k in self.kernels)
+        self.conv_kx1x1 = nn.ModuleList(SubMConv3d(c, c, (k, 1, 1), indice_key=f"{key}_x{k}") for k in self.kernels)
+
+    def forward(self, x):
+        """x: SparseTensor with [N, c] features -> SparseTensor with [N, c] features, same sites."""
+        n = len(self.kernels)
+        feats = x.features
+        w = torch.softmax(self.conv_mx(feats).view(-1, 3, n), dim=2)  # [N, group, kernel]
+        y = x
+        for group, convs in ((2, self.conv_1x1xk), (1, self.conv_1xkx1), (0, self.conv_kx1x1)):
+            acc = None
+            for i, conv in enumerate(convs):
+                term = w[:, group, i : i + 1] * F.relu(conv(y).features)
+                acc = term if acc is None else acc + term
+            y = x.replace_features(acc)
+        return x.replace_features(F.relu(y.features + feats))
+
+    @classmethod
+    def from_dense(cls, dense: MPAC) -> "SparseMPAC":
+        """A SparseMPAC with the weights of a dense MPAC (kernel layout [out, kx, ky, kz, in])."""
+        m = cls(dense.channels, dense.kernels)
+        with torch.no_grad():
+            m.conv_mx.weight.copy_(dense.conv_mx.weight.flatten(1))
+            for name in ("conv_1x1xk", "conv_1xkx1", "conv_kx1x1"):
+                for sp, dn in zip(getattr(m, name), getattr(dense, name)):
+                    sp.weight.copy_(dn.weight.permute(0, 2, 3, 4, 1))
+                    sp.bias.copy_(dn.bias)
+        return m

@@ -1,0 +1,213 @@
+"""The SGN model (SPEC §2): assembles encoder, FLoSP, SVPN, SGM, MSSP and heads; built from a config."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping, Sequence
+
+import torch
+import torch.nn as nn
+
+from sgn.models.heads import GeometryHead, OutputHead, SparseSemanticHead, mlp_prior
+from sgn.models.image_encoder import ImageEncoder
+from sgn.models.losses import sgn_losses
+from sgn.models.mssp import SDB
+from sgn.models.sgm import SGB, DenseSGB
+from sgn.models.svpn import SVPN
+from sgn.models.view_transform import FLoSP
+
+# SPEC §1.3 / §1.4, verbatim from the reference
+CLASS_WEIGHTS = {
+    "semantickitti": [0.446, 0.603, 0.852, 0.856, 0.747, 0.734, 0.801, 0.796, 0.818, 0.557,
+                      0.653, 0.568, 0.683, 0.560, 0.603, 0.530, 0.688, 0.574, 0.716, 0.786],
+    "kitti360": [0.464, 0.595, 0.865, 0.871, 0.717, 0.657, 0.852, 0.541, 0.602, 0.567,
+                 0.607, 0.540, 0.636, 0.513, 0.564, 0.701, 0.774, 0.580, 0.690],
+}
+
+
+class SGN(nn.Module):
+    """Sparse Guidance Network. ``forward(batch) -> dict``, ``loss(out, batch) -> dict``.
+
+    Outputs: ``ssc_logits [B, K, X, Y, Z]`` (1:1 grid), ``occ_logits [B, Xf, Yf, Zf]`` (SVPN),
+    ``guidance [B, 8, Xf, Yf, Zf]``, ``seed_logits [N_s, K]``, ``seed_coords [N_s, 4]`` int32
+    (b, x, y, z) on the feature grid, and in training ``geo_logits [B, Xf, Yf, Zf]``.
+    """
+
+    def __init__(self, num_classes: int, grid_size: Sequence[int], voxel_size: float, origin: Sequence[float],
+                 embed_dims: int = 128, backbone: Mapping[str, Any] | None = None, mssp_depth: int = 3,
+                 geo_head_depth: int = 1, svpn: Mapping[str, Any] | None = None,
+                 sgb_scales: Sequence[int] = (2, 4, 6, 8), seed_threshold: float = 0.0, min_seeds: int = 2,
+                 class_weights: Sequence[float] | None = None, dense_sgm: bool = False,
+                 check_inputs: bool = True):
+        super().__init__()
+        self.num_classes = int(num_classes)
+        self.grid_size = tuple(int(g) for g in grid_size)
+        if any(g % 2 for g in self.grid_size):
+            raise ValueError(f"grid_size must be even (the feature grid is grid_size // 2), got {self.grid_size}")
+        self.feature_grid = tuple(g // 2 for g in self.grid_size)
+        self.embed_dims = C = int(embed_dims)
+        self.seed_threshold = float(seed_threshold)
+        self.min_seeds = int(min_seeds)
+        self.check_inputs = check_inputs
+        bb = dict(depth=50, width=64, out_indices=(3,), frozen_stages=1, pretrained=None)
+        bb.update(backbone or {})
+        self.image_encoder = ImageEncoder(bb["depth"], bb["width"], bb["out_indices"], C, bb["frozen_stages"],
+                                          True, bb["pretrained"])
+        self.flosp = FLoSP(self.image_encoder.stride)
+        self.bottleneck = nn.Conv3d(C, C, 3, padding=1)
+        self.geometry_head = GeometryHead(C, geo_head_depth)
+        sv = dict(point_channels=16, sfe_blocks=2, guidance_channels=8, scales=(2, 4, 6, 8))
+        sv.update(svpn or {})
+        self.svpn = SVPN(self.grid_size, voxel_size, origin, sv["point_channels"], sv["sfe_blocks"],
+                         sv["guidance_channels"], sv["scales"])
+        self.dense_sgm = dense_sgm
+        self.sgb = DenseSGB(C) if dense_sgm else SGB(C, self.feature_grid, sgb_scales)
+        self.sem_head = SparseSemanticHead(C, self.num_classes)
+        self.mlp_prior = mlp_prior(C)
+        self.mssp = SDB(C + sv["guidance_channels"], C // 2, mssp_depth)
+        self.ssc_head = OutputHead(C // 2, self.num_classes)
+        if class_weights is None:
+            class_weights = [1.0] * self.num_classes
+        if len(class_weights) != self.num_classes:
+            raise ValueError(f"class_weights has {len(class_weights)} entries for {self.num_classes} classes")
+        self.register_buffer("class_weights", torch.tensor(class_weights, dtype=torch.float32), persistent=False)
+        for name in self.unused_modules():
+            self.get_submodule(name).requires_grad_(False)
+
+    # ------------------------------------------------------------------ bookkeeping
+    def unused_modules(self) -> list[str]:
+        """Modules built for parity with the reference (and its parameter count) that never run."""
+        names = [f"image_encoder.backbone.layer{i}" for i in range(max(self.image_encoder.backbone.out_indices) + 1, 5)]
+        names += ["svpn.sgfe.scale_selection", "svpn.unet.up_1_8_to_1_1", "svpn.unet.up_1_4_to_1_1"]
+        if not self.dense_sgm:
+            names += ["sgb.proj_block.scale_selection", "sgb.proj_block_down.scale_selection"]
+        return names
+
+    def _validate(self, batch: Mapping[str, Any]) -> None:
+        img = batch["img"]
+        if img.dim() != 5 or img.shape[2] != 3:
+            raise ValueError(f"batch['img'] must be [B, T, 3, H, W], got {tuple(img.shape)}")
+        H, W = img.shape[-2:]
+        s = self.image_encoder.stride
+        if H < s or W < s:
+            raise ValueError(f"images must be at least {s}x{s} pixels (encoder stride {s}), got {H}x{W}")
+        pts = batch["points"]
+        if pts.dim() != 2 or pts.shape[1] < 3:
+            raise ValueError(f"batch['points'] must be [P, 3], got {tuple(pts.shape)}")
+        if batch["points_batch"].shape != pts.shape[:1]:
+            raise ValueError(f"batch['points_batch'] must be [P] = [{pts.shape[0]}], got {tuple(batch['points_batch'].shape)}")
+        # one reduction and one host sync for the whole check, not one per tensor
+        bad = torch.stack([~torch.isfinite(pts).all(), ~torch.isfinite(img).all()]).tolist()
+        if bad[0]:
+            raise ValueError("batch['points'] contains NaN or inf")
+        if bad[1]:
+            raise ValueError("batch['img'] contains NaN or inf")
+
+    # ------------------------------------------------------------------ stages
+    def encode_images(self, img: torch.Tensor) -> torch.Tensor:
+        """img [B, T, 3, H, W] -> [B, T, C, Hf, Wf] (all frames in one encoder batch)."""
+        B, T = img.shape[:2]
+        f = self.image_encoder(img.flatten(0, 1))
+        return f.view(B, T, *f.shape[1:])
+
+    def select_seeds(self, occ_logits: torch.Tensor) -> torch.Tensor:
+        """occ_logits [B, Xf, Yf, Zf] -> seed mask (no gradient); a sample with < min_seeds seeds uses every voxel."""
+        mask = occ_logits.detach() > self.seed_threshold
+        few = mask.flatten(1).sum(1) < self.min_seeds
+        return mask | few.view(-1, 1, 1, 1)
+
+    def aggregate(self, x3d: torch.Tensor, mask: torch.Tensor, seed_coords: torch.Tensor,
+                  seed_feats: torch.Tensor, guidance: torch.Tensor) -> torch.Tensor:
+        """Seeds take the SGB features, the rest mlp_prior(F3D'); concat F_o -> [B, C+8, Xf, Yf, Zf]."""
+        prior = self.mlp_prior(x3d.permute(0, 2, 3, 4, 1))  # [B, X, Y, Z, C]
+        c = seed_coords.long()
+        vox = prior.index_put((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), seed_feats)
+        return torch.cat([vox.permute(0, 4, 1, 2, 3), guidance], 1)
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        if self.check_inputs:
+            self._validate(batch)
+        img = batch["img"]
+        B = img.shape[0]
+        feats = self.encode_images(img)
+        x3d = self.flosp(feats, batch["proj_uv"], batch["fov_mask"], self.feature_grid)
+        x3d = self.bottleneck(x3d)
+        out: dict[str, torch.Tensor] = {}
+        if self.training:
+            out["geo_logits"] = self.geometry_head(x3d)
+        occ, guidance = self.svpn(batch["points"], batch["points_batch"], B)
+        out["occ_logits"], out["guidance"] = occ, guidance
+        mask = self.select_seeds(occ)
+        coords = mask.nonzero().int()  # [N_s, 4] sorted by (b, x, y, z)
+        if self.dense_sgm:
+            dense = self.sgb(x3d).permute(0, 2, 3, 4, 1)
+            seed_feats = dense[mask]
+        else:
+            seed_feats = self.sgb(x3d.permute(0, 2, 3, 4, 1)[mask], coords, B)
+        out["seed_logits"] = self.sem_head(seed_feats)
+        out["seed_coords"] = coords
+        agg = self.aggregate(x3d, mask, coords, seed_feats, guidance)
+        out["ssc_logits"] = self.ssc_head(self.mssp(agg))
+        return out
+
+    def loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Dict of the six SPEC §9 terms (``loss_occ`` only when ``geo_logits`` is present); total = sum."""
+        return sgn_losses(dict(out), dict(batch), self.class_weights)
+
+
+# ---------------------------------------------------------------------- config
+def load_config(cfg: Mapping[str, Any] | str | os.PathLike) -> dict:
+    """A config dict as loaded from YAML, or the path of a YAML file."""
+    if isinstance(cfg, (str, os.PathLike)):
+        import yaml
+
+        if not os.path.isfile(cfg):
+            raise FileNotFoundError(f"config not found: {cfg}")
+        with open(cfg) as f:
+            cfg = yaml.safe_load(f)
+    if not isinstance(cfg, Mapping) or "model" not in cfg:
+        raise ValueError("config must be a mapping with a 'model' section")
+    return dict(cfg)
+
+
+_MODEL_KEYS = {"embed_dims", "backbone", "mssp_depth", "geo_head_depth", "svpn", "sgb_scales", "seed_threshold",
+               "min_seeds", "class_weights", "dense_sgm", "check_inputs", "num_classes", "grid_size", "voxel_size",
+               "origin"}
+
+
+def build_model(cfg: Mapping[str, Any] | str | os.PathLike, **overrides: Any) -> SGN:
+    """Build SGN from a config: ``cfg["model"]`` for the architecture; grid, volume and class
+    count come from ``cfg["data"]`` unless the model section sets them."""
+    cfg = load_config(cfg)
+    m = dict(cfg["model"] or {})
+    m.update(overrides)
+    unknown = set(m) - _MODEL_KEYS
+    if unknown:
+        raise ValueError(f"unknown model config keys: {sorted(unknown)}")
+    data = cfg.get("data") or {}
+    for key, default in (("num_classes", None), ("grid_size", [256, 256, 32]), ("voxel_size", 0.2),
+                         ("origin", [0.0, -25.6, -2.0])):
+        if key not in m:
+            if key in data:
+                m[key] = data[key]
+            elif default is not None:
+                m[key] = default
+            else:
+                raise ValueError(f"config sets no {key} (neither model.{key} nor data.{key})")
+    if m.get("class_weights") is None:
+        m["class_weights"] = CLASS_WEIGHTS.get(data.get("dataset", "semantickitti"))
+        if m["class_weights"] is not None and len(m["class_weights"]) != int(m["num_classes"]):
+            m["class_weights"] = None
+    return SGN(**m)
+
+
+def count_parameters(model: nn.Module) -> dict[str, int]:
+    """``all`` registered parameters, ``trainable`` (requires_grad) and ``used`` (on the training
+    graph: all minus the modules of ``model.unused_modules()``, frozen ones included)."""
+    params = dict(model.named_parameters())
+    total = sum(p.numel() for p in params.values())
+    trainable = sum(p.numel() for p in params.values() if p.requires_grad)
+    unused = getattr(model, "unused_modules", lambda: [])()
+    prefixes = tuple(n + "." for n in unused)
+    used = sum(p.numel() for n, p in params.items() if not n.startswith(prefixes))
+    return {"all": total, "trainable": trainable, "used": used}
