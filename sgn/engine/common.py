@@ -1,0 +1,176 @@
+"""Shared pieces of the engine commands: configs, class tables, batches, seeds, volumes."""
+
+from __future__ import annotations
+
+import copy
+import os
+import random
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+import yaml
+
+from sgn.cli import SGNUserError
+
+REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
+    "data": ("data.dataset", "data.root", "data.num_classes", "data.grid_size", "data.voxel_size"),
+    "model": ("model",),
+    "train": ("train.epochs", "train.lr", "train.batch_size"),
+}
+
+
+# ----------------------------------------------------------------------------- configs
+
+def load_config(path: str | os.PathLike, overrides: Iterable[str] = ()) -> dict[str, Any]:
+    """Read a YAML config and apply ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config not found: {path}")
+    try:
+        with open(path) as f:
+            cfg = yaml.safe_load(f)
+    except yaml.YAMLError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise SGNUserError(f"config {path} is not valid YAML: {first}") from exc
+    if not isinstance(cfg, dict):
+        raise SGNUserError(f"config {path} must be a mapping at the top level")
+    for item in overrides:
+        set_key(cfg, *parse_override(item))
+    cfg.setdefault("name", path.stem)
+    return cfg
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    if "=" not in item:
+        raise SGNUserError(f"override {item!r} is not KEY=VALUE (e.g. train.epochs=2)")
+    key, value = item.split("=", 1)
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise SGNUserError(f"override {item!r}: value is not valid YAML") from exc
+
+
+def set_key(cfg: dict[str, Any], dotted: str, value: Any) -> None:
+    node = cfg
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[p] = nxt
+        node = nxt
+    node[parts[-1]] = value
+
+
+def get_key(cfg: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = cfg
+    for p in dotted.split("."):
+        if not isinstance(node, Mapping) or p not in node:
+            raise KeyError(dotted)
+        node = node[p]
+    return node
+
+
+def require_keys(cfg: Mapping[str, Any], sections: Sequence[str], source: str = "config") -> None:
+    """One-line error naming the first missing key of the given sections."""
+    for section in sections:
+        for key in REQUIRED_KEYS[section]:
+            try:
+                get_key(cfg, key)
+            except KeyError:
+                raise SGNUserError(f"{source}: missing key '{key}'") from None
+
+
+def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
+                   sections: Sequence[str] = ("data", "model")) -> dict[str, Any]:
+    """Copy of ``cfg`` with ``--data-root`` applied, checked for required keys and class count."""
+    cfg = copy.deepcopy(cfg)
+    if data_root is not None:
+        set_key(cfg, "data.root", str(data_root))
+    require_keys(cfg, sections, source=f"config {cfg.get('name', '')}".strip())
+    table = class_table(cfg["data"]["dataset"])
+    if int(cfg["data"]["num_classes"]) != table.num_classes:
+        raise SGNUserError(f"data.num_classes is {cfg['data']['num_classes']} but dataset "
+                           f"{cfg['data']['dataset']!r} has {table.num_classes} classes")
+    root = Path(cfg["data"]["root"])
+    if not root.exists():
+        raise FileNotFoundError(f"data root not found: {root} (set data.root or pass --data-root)")
+    return cfg
+
+
+def check_checkpoint_fits(ckpt: Mapping[str, Any], cfg: Mapping[str, Any], path: str | os.PathLike) -> None:
+    """Refuse a checkpoint trained for another class count than the config's."""
+    ck_cfg = ckpt.get("config")
+    if not isinstance(ck_cfg, Mapping):
+        return
+    try:
+        k_ckpt = int(get_key(ck_cfg, "data.num_classes"))
+    except (KeyError, TypeError, ValueError):
+        return
+    k_cfg = int(cfg["data"]["num_classes"])
+    if k_ckpt != k_cfg:
+        raise SGNUserError(f"checkpoint {path} was trained with {k_ckpt} classes but the config has {k_cfg}")
+
+
+# ------------------------------------------------------------------------ class tables
+
+def class_table(dataset: str):
+    """The ``sgn.data`` class table of a dataset name (ValueError for unknown names)."""
+    from sgn.data.classes import get_class_table
+
+    return get_class_table(dataset)
+
+
+# ----------------------------------------------------------------------------- batches
+
+def to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
+    """Tensors of a collated batch moved to ``device``; everything else unchanged."""
+    non_blocking = device.type == "cuda"
+    return {k: (v.to(device, non_blocking=non_blocking) if isinstance(v, torch.Tensor) else v)
+            for k, v in batch.items()}
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+
+
+def worker_init_fn(worker_id: int) -> None:
+    """Seed numpy and python in a DataLoader worker from torch's per-worker seed."""
+    seed = torch.initial_seed() % (2 ** 32)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+# ----------------------------------------------------------------------------- volumes
+
+def read_volume(path: str | os.PathLike, table, grid_size: Sequence[int] | None = None) -> np.ndarray:
+    """Training-id labels ``[X, Y, Z]`` (uint8, 255 = ignore) of a ``.label`` or ``.npy`` file.
+
+    ``.label``: raw benchmark ids (uint16), mapped with the class table's learning map;
+    a sibling ``.invalid`` file (ground truth) marks voxels 255. ``.npy``: training ids
+    already (e.g. ``*_1_1.npy``, float32 with 255).
+    """
+    from sgn.data import io as data_io
+    from sgn.data.labels import labels_from_voxel_files
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    if path.suffix == ".npy":
+        arr = data_io.load_npy(path, what="label grid")
+        if arr.ndim != 3:
+            raise SGNUserError(f"{path}: expected a 3D label volume, got shape {arr.shape}")
+        arr = data_io.read_label_npy(path, arr.shape)
+        bad = (arr >= table.num_classes) & (arr != 255)
+        if bad.any():
+            raise SGNUserError(f"{path}: values outside [0, {table.num_classes}) and 255")
+        return arr
+    if path.suffix == ".label":
+        grid = tuple(grid_size) if grid_size else data_io.DEFAULT_GRID
+        invalid = path.with_suffix(".invalid")
+        return labels_from_voxel_files(path, invalid if invalid.is_file() else None, grid, table)
+    raise SGNUserError(f"{path}: unsupported file type (use .label or .npy)")
