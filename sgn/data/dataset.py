@@ -1,0 +1,339 @@
+"""The dataset base class, ``build_dataset`` and ``collate`` (docs/INTERFACES.md "Batches").
+
+A sample (``dataset[i]``) is a dict of tensors:
+
+| key | shape / type |
+|---|---|
+| ``img`` | ``[T, 3, H, W]`` float32, normalised (SPEC §3), current frame first |
+| ``proj_uv`` | ``[T, Nf, 2]`` int64, rounded (u, v) of every 1:2 voxel centroid (C-order) |
+| ``fov_mask`` | ``[T, Nf]`` bool |
+| ``points`` | ``[P, 3]`` float32, pseudo-lidar of the T frames in the current lidar frame |
+| ``target_1_1`` | ``[X, Y, Z]`` int64, 255 = ignore (absent without labels) |
+| ``target_1_2`` | ``[X/2, Y/2, Z/2]`` int64 |
+| ``meta`` | dict: ``sequence``, ``frame_id``, ``dataset``, ``frames`` (resolved ids), ``flipped`` |
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from sgn.data import io
+from sgn.data.classes import ClassTable, get_class_table
+from sgn.data.labels import downsample_labels, labels_from_voxel_files
+from sgn.data.projection import project_points, relative_pose, resolve_frames, temporal_extrinsic, voxel_centroids
+
+log = logging.getLogger(__name__)
+
+IMAGE_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGE_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+def normalize_image(rgb: np.ndarray) -> np.ndarray:
+    """``[H, W, 3]`` uint8 RGB -> ``[3, H, W]`` float32: ``/255``, ImageNet mean/std (SPEC §3)."""
+    x = rgb.astype(np.float32) / 255.0
+    return ((x - IMAGE_MEAN) / IMAGE_STD).transpose(2, 0, 1).copy()
+
+
+class SSCDataset(torch.utils.data.Dataset):
+    """Common loader of both datasets; subclasses say where files are and how poses read.
+
+    Args:
+        root: dataset root (layout per subclass).
+        split: ``train`` / ``val`` / ``test``.
+        frames: temporal offsets, current first (SGN-T/L: ``[0, -12, -9, -6, -3]``).
+        grid_size, voxel_size, origin: the 1:1 grid (feature grid = grid_size // 2).
+        image_size: crop ``(H, W)`` (top-left window).
+        num_classes: must match the dataset's class table.
+        depth_dir, lidar_dir, labels_dir: sub-folders (defaults per dataset).
+        sequences: override the split's sequence list.
+        flip_prob: probability of the horizontal-flip augmentation (train split only).
+        full_projection: project with the full P2 instead of the reference's K only.
+        crop_points: drop points outside the volume in the loader (the model's
+            voxeliser drops them too, so results are unchanged; only memory shrinks).
+        with_labels: return targets (default: unless the split has no labels).
+    """
+
+    dataset_name = "base"
+    splits: dict[str, tuple[str, ...]] = {}
+    splits_without_labels: tuple[str, ...] = ()
+    default_depth_dir = ""
+    default_lidar_dir = ""
+    default_labels_dir = ""
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        frames: Sequence[int] = (0,),
+        grid_size: Sequence[int] = (256, 256, 32),
+        voxel_size: float = 0.2,
+        origin: Sequence[float] = (0.0, -25.6, -2.0),
+        image_size: Sequence[int] = (370, 1220),
+        num_classes: int | None = None,
+        depth_dir: str | None = None,
+        lidar_dir: str | None = None,
+        labels_dir: str | None = None,
+        sequences: Sequence[str] | None = None,
+        flip_prob: float = 0.0,
+        full_projection: bool = False,
+        crop_points: bool = True,
+        with_labels: bool | None = None,
+    ) -> None:
+        self.root = Path(root)
+        self.split = split
+        if sequences is None:
+            if split not in self.splits:
+                raise ValueError(f"unknown split {split!r} for {self.dataset_name}; expected one of {sorted(self.splits)}")
+            sequences = self.splits[split]
+        self.frames = [int(f) for f in frames]
+        if not self.frames or self.frames[0] != 0:
+            raise ValueError(f"data.frames must start with the current frame 0, got {list(frames)}")
+        self.grid_size = tuple(int(g) for g in grid_size)
+        if any(g % 2 for g in self.grid_size):
+            raise ValueError(f"data.grid_size must be even on every axis, got {self.grid_size}")
+        self.feature_grid = tuple(g // 2 for g in self.grid_size)
+        self.voxel_size = float(voxel_size)
+        self.origin = tuple(float(o) for o in origin)
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.classes: ClassTable = get_class_table(self.dataset_name)
+        if num_classes is not None and int(num_classes) != self.classes.num_classes:
+            raise ValueError(
+                f"data.num_classes = {num_classes} but {self.dataset_name} has {self.classes.num_classes} classes"
+            )
+        self.depth_dir = depth_dir or self.default_depth_dir
+        self.lidar_dir = lidar_dir or self.default_lidar_dir
+        self.labels_dir = labels_dir or self.default_labels_dir
+        self.flip_prob = float(flip_prob) if split == "train" else 0.0
+        self.full_projection = bool(full_projection)
+        self.crop_points = bool(crop_points)
+        self.with_labels = (split not in self.splits_without_labels) if with_labels is None else bool(with_labels)
+        lo = np.asarray(self.origin)
+        self.volume = (lo, lo + self.voxel_size * np.asarray(self.grid_size))
+        self._centroids = voxel_centroids(self.feature_grid, 2 * self.voxel_size, self.origin)
+
+        self.samples: list[tuple[str, str]] = []
+        self._seq_info: dict[str, dict[str, Any]] = {}
+        missing = []
+        for seq in sequences:
+            seq = str(seq)
+            frame_ids = self._list_keyframes(seq)
+            if frame_ids is None:
+                missing.append(seq)
+                continue
+            info = self._load_sequence_info(seq)
+            bad = [f for f in frame_ids if int(f) not in info["poses"]]
+            if bad:
+                raise ValueError(
+                    f"{self.root}: sequence {seq} has keyframe(s) {', '.join(bad[:3])} without a pose "
+                    f"(poses cover {info['num_frames']} frames)"
+                )
+            self._seq_info[seq] = info
+            self.samples.extend((seq, f) for f in frame_ids)
+        if missing:
+            log.warning("%s %s: sequences not found under %s: %s", self.dataset_name, split, self.root, ", ".join(missing))
+        if not self.samples:
+            raise FileNotFoundError(
+                f"{self.root}: no {self.dataset_name} samples for split {split!r} "
+                f"(looked for sequences {', '.join(map(str, sequences))})"
+            )
+
+    # ------------------------------------------------------------------ layout hooks
+    def _list_keyframes(self, seq: str) -> list[str] | None:
+        """Sorted frame ids of the labelled keyframes, or None when the sequence is absent."""
+        raise NotImplementedError
+
+    def _load_sequence_info(self, seq: str) -> dict[str, Any]:
+        """``P2`` [3, 4], ``K`` [3, 3], ``Tr`` [4, 4], ``poses`` {frame: lidar pose [4, 4]}, ``num_frames``."""
+        raise NotImplementedError
+
+    def _image_path(self, seq: str, frame: int) -> Path:
+        raise NotImplementedError
+
+    def _points_path(self, seq: str, frame: int) -> Path:
+        raise NotImplementedError
+
+    def _label_npy_path(self, seq: str, frame_id: str, scale: str) -> Path:
+        raise NotImplementedError
+
+    def _voxel_path(self, seq: str, frame_id: str, ext: str) -> Path:
+        raise NotImplementedError
+
+    def _has_pose_rule(self) -> bool:
+        """KITTI-360: a frame without a pose also falls back to the current frame."""
+        return False
+
+    # ------------------------------------------------------------------ loading
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def load_image(self, seq: str, frame: int) -> np.ndarray:
+        path = self._image_path(seq, frame)
+        rgb = io.read_image(path)
+        H, W = self.image_size
+        if rgb.shape[0] < H or rgb.shape[1] < W:
+            raise ValueError(f"{path}: image is {rgb.shape[0]}x{rgb.shape[1]}, smaller than the crop data.image_size {H}x{W}")
+        return rgb[:H, :W]
+
+    def load_points(self, seq: str, frame: int) -> np.ndarray:
+        path = self._points_path(seq, frame)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: pseudo-lidar file not found (write it with `sgn depth`)")
+        return io.read_points(path)
+
+    def load_targets(self, seq: str, frame_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """1:1 and 1:2 labels (uint8); preprocessed ``.npy`` if present, else built from the voxel files."""
+        p11 = self._label_npy_path(seq, frame_id, "1_1")
+        p12 = self._label_npy_path(seq, frame_id, "1_2")
+        if p11.is_file():
+            y1 = io.read_label_npy(p11, self.grid_size)
+        else:
+            label = self._voxel_path(seq, frame_id, "label")
+            if not label.is_file():
+                raise FileNotFoundError(f"{p11}: labels not found (nor {label}); run `sgn prepare-labels`")
+            invalid = self._voxel_path(seq, frame_id, "invalid")
+            y1 = labels_from_voxel_files(label, invalid if invalid.is_file() else None, self.grid_size, self.classes)
+        y2 = io.read_label_npy(p12, self.feature_grid) if p12.is_file() else downsample_labels(y1)
+        return y1, y2
+
+    def sample_frames(self, seq: str, frame_id: str) -> list[int]:
+        info = self._seq_info[seq]
+        available = set(info["poses"]) if self._has_pose_rule() else None
+        return resolve_frames(int(frame_id), self.frames, info["num_frames"], available)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        seq, frame_id = self.samples[index]
+        info = self._seq_info[seq]
+        cur = int(frame_id)
+        frames = self.sample_frames(seq, frame_id)
+        poses = info["poses"]
+        proj = info["P2"] if self.full_projection else info["K"]
+
+        imgs, uvs, masks, clouds = [], [], [], []
+        lo, hi = self.volume
+        for g in frames:
+            imgs.append(normalize_image(self.load_image(seq, g)))
+            if g == cur:
+                E, rel = info["Tr"], None
+            else:
+                E = temporal_extrinsic(info["Tr"], poses[cur], poses[g])
+                rel = relative_pose(poses[cur], poses[g])
+            uv, mask = project_points(self._centroids, E, proj, self.image_size)
+            uvs.append(uv)
+            masks.append(mask)
+            pts = self.load_points(seq, g)[:, :3].astype(np.float64)
+            if rel is not None:
+                pts = pts @ rel[:3, :3].T + rel[:3, 3]
+            pts = pts.astype(np.float32)
+            if self.crop_points:
+                keep = np.all((pts >= lo) & (pts <= hi), axis=1)
+                pts = pts[keep]
+            clouds.append(pts)
+
+        sample: dict[str, Any] = {
+            "img": torch.from_numpy(np.stack(imgs)),
+            "proj_uv": torch.from_numpy(np.stack(uvs)),
+            "fov_mask": torch.from_numpy(np.stack(masks)),
+            "points": torch.from_numpy(np.concatenate(clouds, 0)),
+        }
+        if self.with_labels:
+            y1, y2 = self.load_targets(seq, frame_id)
+            sample["target_1_1"] = torch.from_numpy(y1.astype(np.int64))
+            sample["target_1_2"] = torch.from_numpy(y2.astype(np.int64))
+        sample["meta"] = {
+            "sequence": seq,
+            "frame_id": frame_id,
+            "dataset": self.dataset_name,
+            "frames": [f"{g:06d}" for g in frames],
+            "flipped": False,
+        }
+        if self.flip_prob > 0 and float(torch.rand(())) < self.flip_prob:
+            sample = flip_sample(sample, self.image_size, self.feature_grid, self.origin, self.voxel_size * self.grid_size[1])
+        return sample
+
+
+def flip_sample(
+    sample: dict[str, Any],
+    image_size: Sequence[int],
+    feature_grid: Sequence[int],
+    origin: Sequence[float],
+    width_y: float,
+) -> dict[str, Any]:
+    """Horizontal flip, consistent across images, projections, points and labels.
+
+    The scene is mirrored about the volume's centre plane ``y = y0 + width_y / 2``
+    (label grids reversed along y, points ``y -> 2·yc - y``) and every image is
+    mirrored left-right. The voxel that takes the content of voxel ``(x, y, z)`` reads
+    the mirrored pixel ``(W - 1 - u, v)`` of that voxel's original pixel, so each voxel
+    still sees the same image content as before the flip.
+    """
+    W = int(image_size[1])
+    Xf, Yf, Zf = (int(g) for g in feature_grid)
+    out = dict(sample)
+    out["img"] = sample["img"].flip(-1)
+    T = sample["proj_uv"].shape[0]
+    uv = sample["proj_uv"].view(T, Xf, Yf, Zf, 2).flip(2).reshape(T, -1, 2).clone()
+    uv[..., 0] = W - 1 - uv[..., 0]
+    out["proj_uv"] = uv
+    out["fov_mask"] = sample["fov_mask"].view(T, Xf, Yf, Zf).flip(2).reshape(T, -1)
+    pts = sample["points"].clone()
+    yc = float(origin[1]) + width_y / 2.0
+    pts[:, 1] = 2.0 * yc - pts[:, 1]
+    out["points"] = pts
+    for key in ("target_1_1", "target_1_2"):
+        if key in sample:
+            out[key] = sample[key].flip(1)
+    out["meta"] = dict(sample["meta"], flipped=True)
+    return out
+
+
+def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Batch samples: stack tensors, concatenate point clouds with a ``points_batch`` index."""
+    if not samples:
+        raise ValueError("collate: empty list of samples")
+    batch: dict[str, Any] = {}
+    for key in ("img", "proj_uv", "fov_mask"):
+        batch[key] = torch.stack([s[key] for s in samples])
+    batch["points"] = torch.cat([s["points"] for s in samples], 0)
+    batch["points_batch"] = torch.cat(
+        [torch.full((len(s["points"]),), i, dtype=torch.int64) for i, s in enumerate(samples)]
+    )
+    for key in ("target_1_1", "target_1_2"):
+        if all(key in s for s in samples):
+            batch[key] = torch.stack([s[key] for s in samples])
+    batch["meta"] = [s["meta"] for s in samples]
+    return batch
+
+
+_CFG_KEYS = (
+    "frames", "grid_size", "voxel_size", "origin", "image_size", "num_classes", "depth_dir",
+    "lidar_dir", "labels_dir", "flip_prob", "full_projection", "crop_points", "with_labels",
+)
+
+
+def build_dataset(data_cfg: dict[str, Any], split: str) -> SSCDataset:
+    """Dataset from the ``data:`` section of a config (docs/INTERFACES.md).
+
+    ``dataset``: ``semantickitti`` (``synthetic`` is an alias: the synthetic data uses
+    its layout) or ``kitti360``. Optional ``splits: {train: [...], val: [...], test: [...]}``
+    overrides the official sequence lists.
+    """
+    from sgn.data.kitti360 import KITTI360Dataset
+    from sgn.data.semantic_kitti import SemanticKITTIDataset
+
+    if "dataset" not in data_cfg or "root" not in data_cfg:
+        raise ValueError("data config needs 'dataset' and 'root'")
+    name = str(data_cfg["dataset"]).lower()
+    classes = {"semantickitti": SemanticKITTIDataset, "semantic_kitti": SemanticKITTIDataset,
+               "synthetic": SemanticKITTIDataset, "kitti360": KITTI360Dataset}
+    if name not in classes:
+        raise ValueError(f"data.dataset = {name!r}; expected one of semantickitti, synthetic, kitti360")
+    kwargs = {k: data_cfg[k] for k in _CFG_KEYS if data_cfg.get(k) is not None}
+    splits = data_cfg.get("splits")
+    if splits and split in splits:
+        kwargs["sequences"] = [str(s) for s in splits[split]]
+    return classes[name](data_cfg["root"], split, **kwargs)

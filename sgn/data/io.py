@@ -1,0 +1,292 @@
+"""Readers and writers for the on-disk formats of SemanticKITTI / SSCBench-KITTI-360 (SPEC §12).
+
+Every reader checks what it reads and raises ``FileNotFoundError`` / ``ValueError``
+with the file name and what was expected. Every writer is atomic: it writes a
+temporary file in the target folder and renames it, so an interrupted run never
+leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+PathLike = str | os.PathLike
+
+DEFAULT_GRID = (256, 256, 32)
+CALIB_KEYS = ("P0", "P1", "P2", "P3", "Tr")
+
+
+# --------------------------------------------------------------------------- helpers
+def _require(path: PathLike) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: file not found")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_path(path: PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; rename it onto ``path`` on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+def write_bytes_atomic(path: PathLike, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+
+
+def write_text_atomic(path: PathLike, text: str) -> None:
+    write_bytes_atomic(path, text.encode())
+
+
+# --------------------------------------------------------------------------- bit-packed voxel files
+def pack_bits(mask: np.ndarray) -> np.ndarray:
+    """Flatten ``mask`` in C-order and pack 8 voxels per byte, most significant bit first."""
+    return np.packbits(np.asarray(mask, dtype=bool).reshape(-1), bitorder="big")
+
+
+def unpack_bits(packed: np.ndarray, shape: Sequence[int] | None = None) -> np.ndarray:
+    """Inverse of :func:`pack_bits`; ``shape`` reshapes (and trims) the bool result."""
+    bits = np.unpackbits(np.asarray(packed, dtype=np.uint8), bitorder="big").astype(bool)
+    if shape is not None:
+        n = int(np.prod(shape))
+        bits = bits[:n].reshape(tuple(shape))
+    return bits
+
+
+def read_voxel_bits(path: PathLike, grid_size: Sequence[int] = DEFAULT_GRID) -> np.ndarray:
+    """Read a bit-packed ``.bin`` / ``.invalid`` / ``.occluded`` file -> bool ``[X, Y, Z]``."""
+    p = _require(path)
+    n = int(np.prod(grid_size))
+    expected = (n + 7) // 8
+    size = p.stat().st_size
+    if size != expected:
+        raise ValueError(f"{p}: expected {expected} bytes (bit-packed grid {tuple(grid_size)}), found {size}")
+    return unpack_bits(np.fromfile(p, dtype=np.uint8), grid_size)
+
+
+def write_voxel_bits(path: PathLike, mask: np.ndarray) -> None:
+    """Write a bool grid as a bit-packed voxel file (MSB first, C-order)."""
+    write_bytes_atomic(path, pack_bits(mask).tobytes())
+
+
+def read_voxel_label(path: PathLike, grid_size: Sequence[int] = DEFAULT_GRID) -> np.ndarray:
+    """Read a voxel ``.label`` file: uint16 raw ids, C-order -> ``[X, Y, Z]`` uint16."""
+    p = _require(path)
+    n = int(np.prod(grid_size))
+    size = p.stat().st_size
+    if size != 2 * n:
+        raise ValueError(f"{p}: expected {2 * n} bytes (uint16 grid {tuple(grid_size)}), found {size}")
+    return np.fromfile(p, dtype="<u2").reshape(tuple(grid_size))
+
+
+def write_voxel_label(path: PathLike, labels: np.ndarray) -> None:
+    """Write raw ids as a little-endian uint16 ``.label`` file (C-order)."""
+    arr = np.asarray(labels)
+    if arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
+        raise ValueError(f"{path}: label values must fit uint16")
+    write_bytes_atomic(path, np.ascontiguousarray(arr, dtype="<u2").tobytes())
+
+
+# --------------------------------------------------------------------------- calib and poses
+def _parse_floats(line: str, n: int, path: Path, lineno: int) -> np.ndarray:
+    try:
+        vals = [float(x) for x in line.split()]
+    except ValueError as exc:
+        raise ValueError(f"{path}:{lineno}: expected {n} numbers, could not parse {line.strip()!r}") from exc
+    if len(vals) != n:
+        raise ValueError(f"{path}:{lineno}: expected {n} numbers, found {len(vals)}")
+    return np.asarray(vals, dtype=np.float64)
+
+
+def to_homogeneous(m: np.ndarray) -> np.ndarray:
+    """3x4 -> 4x4 with last row (0, 0, 0, 1)."""
+    out = np.eye(4, dtype=np.float64)
+    out[:3, :] = np.asarray(m, dtype=np.float64).reshape(3, 4)
+    return out
+
+
+def read_calib(path: PathLike, required: Sequence[str] = ("P2", "Tr")) -> dict[str, np.ndarray]:
+    """Read a KITTI ``calib.txt``: lines ``KEY: 12 floats``.
+
+    Returns ``P0``..``P3`` as ``[3, 4]`` float64 and ``Tr`` (velodyne -> camera 0) as
+    ``[4, 4]``. Raises ``ValueError`` on a malformed line or a missing required key.
+    """
+    p = _require(path)
+    calib: dict[str, np.ndarray] = {}
+    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        if ":" not in line:
+            raise ValueError(f"{p}:{lineno}: expected 'KEY: 12 numbers', found {line.strip()!r}")
+        key, rest = line.split(":", 1)
+        key = key.strip()
+        vals = _parse_floats(rest, 12, p, lineno)
+        calib[key] = to_homogeneous(vals) if key == "Tr" else vals.reshape(3, 4)
+    missing = [k for k in required if k not in calib]
+    if missing:
+        raise ValueError(f"{p}: missing calibration line(s) {', '.join(missing)}")
+    return calib
+
+
+def write_calib(path: PathLike, calib: dict[str, np.ndarray]) -> None:
+    """Write ``calib.txt``; ``Tr`` may be 3x4 or 4x4."""
+    lines = []
+    for key, mat in calib.items():
+        m = np.asarray(mat, dtype=np.float64)
+        vals = m[:3, :].reshape(-1) if m.shape == (4, 4) else m.reshape(-1)
+        if vals.size != 12:
+            raise ValueError(f"{path}: calibration {key} must be 3x4 or 4x4, got shape {m.shape}")
+        lines.append(f"{key}: " + " ".join(f"{v:.12e}" for v in vals))
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def read_poses(path: PathLike) -> np.ndarray:
+    """Read a SemanticKITTI ``poses.txt`` (12 floats per line) -> ``[N, 4, 4]`` float64."""
+    p = _require(path)
+    rows = [
+        _parse_floats(line, 12, p, i)
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if line.strip()
+    ]
+    if not rows:
+        return np.zeros((0, 4, 4))
+    return np.stack([to_homogeneous(r) for r in rows])
+
+
+def write_poses(path: PathLike, poses: np.ndarray) -> None:
+    poses = np.asarray(poses, dtype=np.float64)
+    lines = [" ".join(f"{v:.12e}" for v in m[:3, :].reshape(-1)) for m in poses]
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def read_poses_kitti360(path: PathLike) -> dict[int, np.ndarray]:
+    """Read SSCBench-KITTI-360 ``poses.txt``: ``frame_index`` + 12 floats (IMU -> world) per line."""
+    p = _require(path)
+    poses: dict[int, np.ndarray] = {}
+    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        vals = _parse_floats(line, 13, p, lineno)
+        if vals[0] != int(vals[0]) or vals[0] < 0:
+            raise ValueError(f"{p}:{lineno}: expected a non-negative integer frame index, found {vals[0]}")
+        poses[int(vals[0])] = to_homogeneous(vals[1:])
+    return poses
+
+
+def write_poses_kitti360(path: PathLike, poses: dict[int, np.ndarray]) -> None:
+    lines = [f"{k} " + " ".join(f"{v:.12e}" for v in np.asarray(m)[:3, :].reshape(-1)) for k, m in sorted(poses.items())]
+    write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+# --------------------------------------------------------------------------- images
+def read_image(path: PathLike) -> np.ndarray:
+    """Read a colour image -> ``[H, W, 3]`` uint8 RGB."""
+    import cv2
+
+    p = _require(path)
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"{p}: not a readable image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def write_image(path: PathLike, rgb: np.ndarray) -> None:
+    """Write ``[H, W, 3]`` uint8 RGB as PNG (lossless)."""
+    import cv2
+
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"{path}: expected an [H, W, 3] uint8 image, got {rgb.dtype} {rgb.shape}")
+    ok, buf = cv2.imencode(Path(path).suffix or ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"{path}: could not encode image")
+    write_bytes_atomic(path, buf.tobytes())
+
+
+# --------------------------------------------------------------------------- .npy arrays
+def save_npy(path: PathLike, arr: np.ndarray) -> None:
+    """``np.save`` atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.asarray(arr))
+
+
+def load_npy(path: PathLike, shape: Sequence[int] | None = None, what: str = "array") -> np.ndarray:
+    """``np.load`` with an existence and optional shape check."""
+    p = _require(path)
+    try:
+        arr = np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise ValueError(f"{p}: not a valid .npy {what} ({exc})") from exc
+    if shape is not None and tuple(arr.shape) != tuple(shape):
+        raise ValueError(f"{p}: expected {what} of shape {tuple(shape)}, found {tuple(arr.shape)}")
+    return arr
+
+
+def read_label_npy(path: PathLike, shape: Sequence[int]) -> np.ndarray:
+    """Read a preprocessed ``*_1_1.npy`` / ``*_1_2.npy`` label grid -> uint8 ``shape`` (0..K-1, 255)."""
+    arr = load_npy(path, shape, "label grid")
+    vals = arr.astype(np.int64)
+    if not np.array_equal(vals, arr) or vals.min(initial=0) < 0 or vals.max(initial=0) > 255:
+        raise ValueError(f"{path}: expected integer labels in 0..255")
+    return vals.astype(np.uint8)
+
+
+def write_label_npy(path: PathLike, labels: np.ndarray, full_resolution: bool) -> None:
+    """Write preprocessed labels in the reference dtypes: float32 for 1:1, uint8 for 1:2."""
+    save_npy(path, np.asarray(labels, dtype=np.float32 if full_resolution else np.uint8))
+
+
+def read_depth(path: PathLike, image_shape: Sequence[int] | None = None) -> np.ndarray:
+    """Read a depth map ``.npy`` -> float32 ``[H, W]`` (metres)."""
+    arr = load_npy(path, None, "depth map")
+    if arr.ndim == 3 and arr.shape[0] == 1:
+        arr = arr[0]
+    if arr.ndim != 2:
+        raise ValueError(f"{path}: expected a 2-D depth map, found shape {arr.shape}")
+    if image_shape is not None and tuple(arr.shape) != tuple(image_shape[:2]):
+        raise ValueError(f"{path}: expected depth of shape {tuple(image_shape[:2])}, found {arr.shape}")
+    return arr.astype(np.float32, copy=False)
+
+
+def write_depth(path: PathLike, depth: np.ndarray) -> None:
+    save_npy(path, np.asarray(depth, dtype=np.float32))
+
+
+# --------------------------------------------------------------------------- pseudo-lidar
+def read_points(path: PathLike) -> np.ndarray:
+    """Read a pseudo-lidar ``.bin`` (float32 ``[N, 4]`` = x, y, z, 1) -> ``[N, 4]`` float32."""
+    p = _require(path)
+    size = p.stat().st_size
+    if size % 16:
+        raise ValueError(f"{p}: expected float32 [N, 4] points (a multiple of 16 bytes), found {size} bytes")
+    return np.fromfile(p, dtype="<f4").reshape(-1, 4)
+
+
+def write_points(path: PathLike, points: np.ndarray) -> None:
+    """Write points ``[N, 3]`` (a 1.0 column is appended) or ``[N, 4]`` as float32 ``.bin``."""
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] not in (3, 4):
+        raise ValueError(f"{path}: expected points [N, 3] or [N, 4], got {pts.shape}")
+    if pts.shape[1] == 3:
+        pts = np.concatenate([pts, np.ones((len(pts), 1), np.float32)], axis=1)
+    write_bytes_atomic(path, np.ascontiguousarray(pts, dtype="<f4").tobytes())

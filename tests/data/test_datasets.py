@@ -1,0 +1,121 @@
+"""Datasets read the synthetic data for every split and config; batches collate; the generator is deterministic."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+import torch
+
+from sgn.data import build_dataset, collate
+from sgn.data.synthetic import make_synthetic_dataset, synthetic_data_config
+
+SGN_T = [0, -12, -9, -6, -3]
+
+
+def _cfg(root, base, **kw):
+    cfg = dict(base)
+    cfg["root"] = str(root)
+    cfg.update(kw)
+    return cfg
+
+
+@pytest.mark.parametrize("split, seq, has_labels", [("train", "00", True), ("val", "08", True), ("test", "11", False)])
+def test_every_split_loads_with_interface_shapes(synthetic_small, split, seq, has_labels):
+    root, cfg = synthetic_small
+    ds = build_dataset(cfg, split)
+    assert [s for s, _ in ds.samples] == [seq, seq]  # keyframes 0 and 5 of a 6-frame sequence
+    assert [f for _, f in ds.samples] == ["000000", "000005"]
+    s = ds[1]
+    H, W = cfg["image_size"]
+    X, Y, Z = cfg["grid_size"]
+    nf = X * Y * Z // 8
+    assert s["img"].shape == (1, 3, H, W) and s["img"].dtype == torch.float32
+    assert s["proj_uv"].shape == (1, nf, 2) and s["proj_uv"].dtype == torch.int64
+    assert s["fov_mask"].shape == (1, nf) and s["fov_mask"].dtype == torch.bool
+    assert s["points"].ndim == 2 and s["points"].shape[1] == 3 and s["points"].dtype == torch.float32
+    assert len(s["points"]) > 1000
+    assert s["meta"] == {**s["meta"], "sequence": seq, "frame_id": "000005", "dataset": "semantickitti"}
+    assert ("target_1_1" in s) == has_labels
+    if has_labels:
+        assert s["target_1_1"].shape == (X, Y, Z) and s["target_1_1"].dtype == torch.int64
+        assert s["target_1_2"].shape == (X // 2, Y // 2, Z // 2)
+        vals = set(torch.unique(s["target_1_1"]).tolist())
+        assert vals <= set(range(20)) | {255} and {0, 9, 255} <= vals
+    # the pixels of in-view voxels lie in the crop
+    uv = s["proj_uv"][0][s["fov_mask"][0]]
+    assert uv[:, 0].min() >= 0 and uv[:, 0].max() < W and uv[:, 1].min() >= 0 and uv[:, 1].max() < H
+
+
+def test_batches_of_two_collate_with_ragged_points(synthetic_small):
+    _, cfg = synthetic_small
+    ds = build_dataset(cfg, "train")
+    a, b = ds[0], ds[1]
+    batch = collate([a, b])
+    assert batch["img"].shape[:2] == (2, 1)
+    assert batch["target_1_1"].shape[0] == 2 and batch["target_1_2"].shape[0] == 2
+    assert len(batch["points"]) == len(a["points"]) + len(b["points"])
+    assert batch["points_batch"].tolist() == [0] * len(a["points"]) + [1] * len(b["points"])
+    torch.testing.assert_close(batch["points"][batch["points_batch"] == 1], b["points"])
+    assert [m["frame_id"] for m in batch["meta"]] == ["000000", "000005"]
+    loader = torch.utils.data.DataLoader(ds, batch_size=2, collate_fn=collate)
+    assert next(iter(loader))["proj_uv"].shape[:2] == (2, 1)
+    test = collate([build_dataset(cfg, "test")[0]] * 2)
+    assert "target_1_1" not in test and "target_1_2" not in test
+
+
+def test_temporal_config_uses_offsets_and_boundary_rule(synthetic_temporal):
+    root, cfg = synthetic_temporal
+    ds = build_dataset(_cfg(root, cfg, frames=SGN_T), "train")
+    assert [f for _, f in ds.samples] == ["000000", "000005", "000010", "000015"]
+    frames = [ds[i]["meta"]["frames"] for i in range(len(ds))]
+    assert frames[0] == ["000000"] * 5
+    assert frames[2] == ["000010", "000010", "000001", "000004", "000007"]
+    assert frames[3] == ["000015", "000003", "000006", "000009", "000012"]
+    s = ds[3]
+    assert s["img"].shape[0] == 5 and s["proj_uv"].shape[0] == 5
+    # past frames see the current volume from further back: the frustum shifts, fewer voxels in view
+    single = build_dataset(cfg, "train")[3]
+    torch.testing.assert_close(s["proj_uv"][0], single["proj_uv"][0])
+    torch.testing.assert_close(s["img"][0], single["img"][0])
+    assert len(s["points"]) > len(single["points"])
+    assert not torch.equal(s["fov_mask"][1], s["fov_mask"][0])
+
+
+def test_config_keys_drive_the_dataset(synthetic_small):
+    root, cfg = synthetic_small
+    with pytest.raises(ValueError, match="num_classes = 19"):
+        build_dataset(_cfg(root, cfg, num_classes=19), "train")
+    with pytest.raises(ValueError, match="smaller than the crop"):
+        build_dataset(_cfg(root, cfg, image_size=[128, 320]), "train")[0]
+    with pytest.raises(ValueError, match="expected .* bytes"):
+        build_dataset(_cfg(root, cfg, grid_size=[256, 256, 32], labels_dir="nolabels"), "train")[0]
+    with pytest.raises(FileNotFoundError, match="no semantickitti samples"):
+        build_dataset(_cfg(root, cfg, splits={"train": ["05"]}), "train")
+    crop = build_dataset(_cfg(root, cfg, image_size=[64, 160]), "train")[0]
+    assert crop["img"].shape[-2:] == (64, 160)
+    full_p2 = build_dataset(_cfg(root, cfg, full_projection=True), "train")[0]
+    ref = build_dataset(cfg, "train")[0]
+    both = full_p2["fov_mask"][0] & ref["fov_mask"][0]
+    du = (full_p2["proj_uv"][0, both, 0] - ref["proj_uv"][0, both, 0]).abs()
+    # the 6 cm camera offset moves most voxels by at most a pixel (near ones more)
+    assert (du <= 1).float().mean() > 0.9 and du.float().mean() > 0
+
+
+def _digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.name != "synthetic.yaml":
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_synthetic_generator_is_deterministic(tmp_path):
+    a = make_synthetic_dataset(tmp_path / "a", ["00"], frames=2, seed=7, preset="tiny")
+    make_synthetic_dataset(tmp_path / "b", ["00"], frames=2, seed=7, preset="tiny")
+    make_synthetic_dataset(tmp_path / "c", ["00"], frames=2, seed=8, preset="tiny")
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+    assert _digest(tmp_path / "a") != _digest(tmp_path / "c")
+    assert a == synthetic_data_config(tmp_path / "a", "tiny")
