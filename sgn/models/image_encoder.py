@@ -196,8 +196,13 @@ def load_backbone_weights(backbone: ResNet, path: str) -> None:
         state = state["state_dict"]
     state = {k[len("backbone."):] if k.startswith("backbone.") else k: v for k, v in state.items()}
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
-    missing, unexpected = backbone.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise ValueError(f"backbone checkpoint {path} does not match ResNet-{backbone.depth}: "
-                         f"missing {sorted(missing)[:5]}..., unexpected {sorted(unexpected)[:5]}...")
+    own = backbone.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = sorted(k for k in set(own) & set(state) if tuple(own[k].shape) != tuple(state[k].shape))
+    if missing or unexpected or shapes:
+        raise ValueError(f"backbone checkpoint {path} does not match ResNet-{backbone.depth} (width "
+                         f"{backbone.conv1.out_channels}): {len(missing)} missing keys {missing[:3]}, "
+                         f"{len(unexpected)} unexpected {unexpected[:3]}, {len(shapes)} of another shape {shapes[:3]}")
+    backbone.load_state_dict(state, strict=True)
     log.info("loaded backbone weights from %s", path)

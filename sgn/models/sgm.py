@@ -6,6 +6,7 @@ from typing import Sequence
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from sgn.sparse import SparseTensor, scatter_max, unique_coords
 from sgn.models.svpn import SFE, SGFE
@@ -41,39 +42,66 @@ class SGB(nn.Module):
         return self.fc_out(torch.cat([feats, u1, u2[inverse]], 1))
 
 
-class DenseSGB(nn.Module):
-    """The "dense baseline" of the benchmark: SGB's layers as dense 3D convs on every voxel.
+class _DenseBasicBlock(nn.Module):
+    """Dense twin of :class:`SubMBasicBlock` (Conv3d + BatchNorm3d)."""
 
-    Same channel widths (a dense BasicBlock per resolution, a stride-2 max-pool between
-    them, a 1x1 fusion); SGFE's scale pooling becomes average pooling. Used only to
-    measure what sparsity saves; not part of any released model.
+    def __init__(self, c: int):
+        super().__init__()
+        self.conv_skip = nn.Conv3d(c, c, 1, bias=False)
+        self.bn_skip = nn.BatchNorm3d(c)
+        self.conv1 = nn.Conv3d(c, c, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm3d(c)
+        self.conv2 = nn.Conv3d(c, c, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm3d(c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = F.leaky_relu(self.bn1(self.conv1(x)), 0.1)
+        return F.leaky_relu(self.bn_skip(self.conv_skip(x)) + self.bn2(self.conv2(h)), 0.1)
+
+
+class _DenseSGFE(SGFE):
+    """SGFE on every voxel of a dense grid: the group mean is an average pool of stride s."""
+
+    def forward_dense(self, x: torch.Tensor) -> torch.Tensor:
+        """x [B, c, X, Y, Z] -> [B, c_out, X, Y, Z]."""
+        size = x.shape[2:]
+        feats = x.permute(0, 2, 3, 4, 1)
+        h = F.relu(self.feature_reduce(feats))
+        hc = h.permute(0, 4, 1, 2, 3)
+        per_scale = []
+        for s, fc in zip(self.scales, self.fc_list):
+            k = [min(s, d) for d in size]
+            g = F.avg_pool3d(hc, k, k, ceil_mode=True)
+            g = F.interpolate(g, size=size, mode="nearest").permute(0, 2, 3, 4, 1)
+            per_scale.append(fc(g))
+        a = torch.stack(per_scale, -2)
+        z = self.fc(a.sum(-2))
+        alpha = torch.sigmoid(torch.stack([fc(z) for fc in self.fcs], -2))
+        m = self.out_fc((a * alpha).sum(-2))
+        return self.linear_output(torch.cat([h, m], -1)).permute(0, 4, 1, 2, 3)
+
+
+class DenseSGB(nn.Module):
+    """The "dense baseline" of the benchmark: SGB with dense 3D convs on every voxel.
+
+    Same layers and widths as :class:`SGB` (dense BasicBlock, SGFE per voxel with
+    average-pool groups, stride-2 max-pool between the two blocks, linear fusion). Used
+    only to measure what sparsity saves; not part of any released model.
     """
 
-    def __init__(self, channels: int):
+    def __init__(self, channels: int, scales: Sequence[int] = (2, 4, 6, 8)):
         super().__init__()
         c = channels
-
-        def block() -> nn.ModuleDict:
-            return nn.ModuleDict(dict(
-                skip=nn.Sequential(nn.Conv3d(c, c, 1, bias=False), nn.BatchNorm3d(c)),
-                main=nn.Sequential(nn.Conv3d(c, c, 3, padding=1, bias=False), nn.BatchNorm3d(c), nn.LeakyReLU(0.1),
-                                   nn.Conv3d(c, c, 3, padding=1, bias=False), nn.BatchNorm3d(c)),
-                proj=nn.Sequential(nn.Conv3d(c, c, 1), nn.ReLU(), nn.Conv3d(c, c, 1))))
-
-        self.full = block()
-        self.down = block()
+        self.conv_block = _DenseBasicBlock(c)
+        self.proj_block = _DenseSGFE(c, c, c, scales)
+        self.conv_block_down = _DenseBasicBlock(c)
+        self.proj_block_down = _DenseSGFE(c, c, c, scales)
         self.fc_out = nn.Conv3d(3 * c, c, 1)
-
-    @staticmethod
-    def _run(b: nn.ModuleDict, x: torch.Tensor) -> torch.Tensor:
-        y = nn.functional.leaky_relu(b["skip"](x) + b["main"](x), 0.1)
-        pooled = sum(nn.functional.interpolate(nn.functional.avg_pool3d(y, s, s, ceil_mode=True), size=y.shape[2:])
-                     for s in (2, 4, 8))
-        return b["proj"](y + pooled)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x [B, C, X, Y, Z] -> [B, C, X, Y, Z]."""
-        u1 = self._run(self.full, x)
-        u2 = self._run(self.down, nn.functional.max_pool3d(u1, 2, 2, ceil_mode=True))
-        u2 = nn.functional.interpolate(u2, size=x.shape[2:], mode="nearest")
+        u1 = self.proj_block.forward_dense(self.conv_block(x))
+        d = F.max_pool3d(u1, 2, 2, ceil_mode=True)
+        u2 = self.proj_block_down.forward_dense(self.conv_block_down(d))
+        u2 = F.interpolate(u2, size=x.shape[2:], mode="nearest")
         return self.fc_out(torch.cat([x, u1, u2], 1))

@@ -78,9 +78,8 @@ class SGN(nn.Module):
     def unused_modules(self) -> list[str]:
         """Modules built for parity with the reference (and its parameter count) that never run."""
         names = [f"image_encoder.backbone.layer{i}" for i in range(max(self.image_encoder.backbone.out_indices) + 1, 5)]
-        names += ["svpn.sgfe.scale_selection", "svpn.unet.up_1_8_to_1_1", "svpn.unet.up_1_4_to_1_1"]
-        if not self.dense_sgm:
-            names += ["sgb.proj_block.scale_selection", "sgb.proj_block_down.scale_selection"]
+        names += ["svpn.sgfe.scale_selection", "svpn.unet.up_1_8_to_1_1", "svpn.unet.up_1_4_to_1_1",
+                  "sgb.proj_block.scale_selection", "sgb.proj_block_down.scale_selection"]
         return names
 
     def _validate(self, batch: Mapping[str, Any]) -> None:
