@@ -79,6 +79,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int = 192
     import cv2
 
     num = max(16, int(np.ceil(max_disparity / 16)) * 16)
+    num = max(16, min(num, (left.shape[1] // 2) // 16 * 16))  # SGBM needs disparities < width
     matcher = cv2.StereoSGBM_create(
         minDisparity=0,
         numDisparities=num,

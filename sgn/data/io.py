@@ -20,6 +20,8 @@ PathLike = str | os.PathLike
 
 DEFAULT_GRID = (256, 256, 32)
 CALIB_KEYS = ("P0", "P1", "P2", "P3", "Tr")
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -38,6 +40,7 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual permissions
     try:
         yield tmp_path
         os.replace(tmp_path, path)

@@ -13,7 +13,7 @@ trajectory (the ``.invalid`` mask is what none of them saw, ``.occluded`` what t
 current one did not see, ``.bin`` what it hit), and the preprocessed labels follow.
 
 World frame = lidar frame of frame 0 (x forward, y left, z up); the ground is at
-``z = -1.6``.
+``z = -1.7``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from sgn.data.projection import camera_poses_from_lidar, voxel_centroids
 
 log = logging.getLogger(__name__)
 
-GROUND_Z = -1.6
+GROUND_Z = -1.7  # inside a voxel layer for 0.2 / 0.4 / 0.8 m voxels, not on a boundary
 SKY_DEPTH = 500.0
 
 # raw SemanticKITTI ids used by the generator
@@ -383,25 +383,31 @@ def render_view(
 def voxelize_scene(
     lo: np.ndarray, hi: np.ndarray, raw: np.ndarray, lidar_to_world: np.ndarray, cfg: SyntheticConfig
 ) -> np.ndarray:
-    """Raw ids ``[X, Y, Z]`` uint16: a voxel takes the id of the last box containing its centroid."""
+    """Raw ids ``[X, Y, Z]`` uint16: a voxel takes the id of the last box it overlaps.
+
+    Like a voxelised lidar scan (a voxel is occupied when a surface point falls in
+    it), a voxel is occupied when a box covers more than 20% of it along every axis:
+    its centroid lies in the box grown by 0.3 voxel (exact for axis-aligned grids).
+    """
     gs = np.asarray(cfg.grid_size)
     s = cfg.voxel_size
     org = np.asarray(cfg.origin)
     out = np.zeros(tuple(gs), dtype=np.uint16)
     w2l = np.linalg.inv(lidar_to_world)
     R, t = lidar_to_world[:3, :3], lidar_to_world[:3, 3]
+    grow = 0.3 * s
     for i in range(len(lo)):
         corners = np.array([[hi[i, 0] if m & 1 else lo[i, 0], hi[i, 1] if m & 2 else lo[i, 1],
                              hi[i, 2] if m & 4 else lo[i, 2]] for m in range(8)])
         cl = corners @ w2l[:3, :3].T + w2l[:3, 3]
-        i0 = np.maximum(np.floor((cl.min(0) - org) / s).astype(int), 0)
-        i1 = np.minimum(np.ceil((cl.max(0) - org) / s).astype(int) + 1, gs)
+        i0 = np.maximum(np.floor((cl.min(0) - grow - org) / s).astype(int), 0)
+        i1 = np.minimum(np.ceil((cl.max(0) + grow - org) / s).astype(int) + 1, gs)
         if np.any(i0 >= i1):
             continue
         ix, iy, iz = np.meshgrid(*(np.arange(a, b) for a, b in zip(i0, i1)), indexing="ij")
         idx = np.stack([ix, iy, iz], -1).reshape(-1, 3)
         cw = (org + s * (idx + 0.5)) @ R.T + t
-        inside = np.all((cw > lo[i]) & (cw < hi[i]), axis=1)
+        inside = np.all((cw > lo[i] - grow) & (cw < hi[i] + grow), axis=1)
         if inside.any():
             sel = idx[inside]
             out[sel[:, 0], sel[:, 1], sel[:, 2]] = raw[i]

@@ -1,0 +1,126 @@
+"""``sgn depth``: stereo depth maps and pseudo-lidar point clouds (SPEC §6.1).
+
+``--method sgbm`` computes depth from the rectified colour pair with OpenCV's
+StereoSGBM and writes the depth maps; ``--method convert`` takes the depth maps
+already in the depth folder (MobileStereoNet or any other estimator; ``--disparity``
+if they hold disparities). Both then back-project every depth map into the
+pseudo-lidar folder. Existing outputs are skipped unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("sgn.depth")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--root", required=True, type=Path, help="dataset root (SemanticKITTI: the folder holding dataset/)")
+    parser.add_argument("--dataset", choices=["semantickitti", "kitti360"], default="semantickitti")
+    parser.add_argument("--method", choices=["sgbm", "convert"], default="sgbm")
+    parser.add_argument("--sequences", nargs="+", default=None, help="only these sequences (default: all found)")
+    parser.add_argument("--depth-dir", default=None, help="depth folder (default: the dataset's msnet3d depth folder)")
+    parser.add_argument("--lidar-dir", default=None, help="pseudo-lidar folder (default: the dataset's)")
+    parser.add_argument("--disparity", action="store_true", help="convert: the .npy maps hold disparities, not depth")
+    parser.add_argument("--bf", type=float, default=None, help="baseline x focal (default: from calib / SPEC §6.1)")
+    parser.add_argument("--max-disparity", type=int, default=192)
+    parser.add_argument("--max-z", type=float, default=80.0, help="keep points with z < MAX_Z (SPEC §6.1)")
+    parser.add_argument("--force", action="store_true", help="rewrite files that exist")
+
+
+def _sequences(root: Path, dataset: str, wanted: list[str] | None) -> tuple[Path, list[str]]:
+    seq_root = root / "dataset" / "sequences" if dataset == "semantickitti" else root / "data_2d_raw"
+    if not seq_root.is_dir():
+        raise FileNotFoundError(f"{seq_root}: folder not found (expected the {dataset} layout under {root})")
+    names = sorted(p.name for p in seq_root.iterdir() if p.is_dir())
+    if wanted:
+        want = [s.zfill(2) if (dataset == "semantickitti" and s.isdigit()) else s for s in wanted]
+        missing = [s for s in want if s not in names]
+        if missing:
+            raise FileNotFoundError(f"{seq_root}: sequence(s) {', '.join(missing)} not found")
+        names = want
+    return seq_root, names
+
+
+def sequence_jobs(args: argparse.Namespace) -> list[dict]:
+    """Per sequence: image folders, depth / lidar folders, P2, Tr, bf."""
+    from sgn.data import io
+    from sgn.data.depth import KITTI360_BF, bf_from_calib
+
+    seq_root, names = _sequences(args.root, args.dataset, args.sequences)
+    jobs = []
+    for seq in names:
+        sdir = seq_root / seq
+        if args.dataset == "semantickitti":
+            base = args.root / "dataset"
+            calib = io.read_calib(sdir / "calib.txt", required=("P2", "P3", "Tr"))
+            P2, Tr, bf = calib["P2"], calib["Tr"], bf_from_calib(calib["P2"], calib["P3"])
+            left, right = sdir / "image_2", sdir / "image_3"
+            depth_dir = base / (args.depth_dir or "sequences_msnet3d_depth") / "sequences" / seq
+            lidar_dir = base / (args.lidar_dir or "sequences_msnet3d_lidar") / "sequences" / seq
+        else:
+            from sgn.data.kitti360 import KITTI360_K, KITTI360_TR
+
+            P2 = np.zeros((3, 4))
+            P2[:, :3] = KITTI360_K
+            Tr, bf = KITTI360_TR, KITTI360_BF
+            left, right = sdir / "image_00" / "data_rect", sdir / "image_01" / "data_rect"
+            depth_dir = args.root / (args.depth_dir or "msnet3d_depth") / "sequences" / seq
+            lidar_dir = args.root / (args.lidar_dir or "msnet3d_pseudo_lidar") / seq
+        jobs.append({"seq": seq, "left": left, "right": right, "depth_dir": depth_dir, "lidar_dir": lidar_dir,
+                     "P2": P2, "Tr": Tr, "bf": args.bf if args.bf is not None else bf})
+    return jobs
+
+
+def _frame_name(stem: str) -> str:
+    return f"{int(stem):06d}" if stem.isdigit() else stem
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sgn.data import io
+    from sgn.data.depth import depth_to_points, disparity_to_depth, sgbm_depth
+
+    work = []
+    for job in sequence_jobs(args):
+        if args.method == "sgbm":
+            if not job["left"].is_dir():
+                raise FileNotFoundError(f"{job['left']}: left image folder not found")
+            srcs = sorted(job["left"].glob("*.png"))
+        else:
+            if not job["depth_dir"].is_dir():
+                raise FileNotFoundError(f"{job['depth_dir']}: depth folder not found (run --method sgbm, or point --depth-dir at your maps)")
+            srcs = sorted(job["depth_dir"].glob("*.npy"))
+        work.extend((job, s) for s in srcs)
+    if not work:
+        raise FileNotFoundError(f"{args.root}: no input frames found for --method {args.method}")
+    done = skipped = 0
+    for job, src in tqdm(work, unit="frame", desc=f"depth ({args.method})"):
+        frame = _frame_name(src.stem)
+        dpath = job["depth_dir"] / f"{frame}.npy"
+        lpath = job["lidar_dir"] / f"{frame}.bin"
+        if args.method == "sgbm":
+            if not args.force and dpath.is_file() and lpath.is_file():
+                skipped += 1
+                continue
+            right = job["right"] / src.name
+            if not right.is_file():
+                raise FileNotFoundError(f"{right}: right image of {src} not found")
+            depth = sgbm_depth(io.read_image(src), io.read_image(right), job["bf"], args.max_disparity)
+            io.write_depth(dpath, depth)
+        else:
+            if not args.force and lpath.is_file():
+                skipped += 1
+                continue
+            depth = io.read_depth(src)
+            if args.disparity:
+                depth = disparity_to_depth(depth, job["bf"])
+        io.write_points(lpath, depth_to_points(depth, job["P2"], job["Tr"], args.max_z))
+        done += 1
+    log.info("depth: %d frame(s) written, %d already done", done, skipped)
+    return 0

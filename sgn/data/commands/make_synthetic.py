@@ -1,0 +1,43 @@
+"""``sgn make-synthetic``: write a synthetic dataset in the SemanticKITTI layout."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+log = logging.getLogger("sgn.make_synthetic")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="output root (the dataset goes to OUT/dataset)")
+    parser.add_argument("--sequences", nargs="+", default=["00", "08"],
+                        help="sequence ids (official splits: 00-07, 09-10 train, 08 val, 11-21 test without labels)")
+    parser.add_argument("--frames", type=int, default=20, help="frames per sequence (a keyframe every --keyframe-every)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preset", choices=["tiny", "small", "full"], default="small",
+                        help="tiny: 64x64x8 grid, 64x192 images; small: 128x128x16, 96x320; full: 256x256x32, 376x1241")
+    parser.add_argument("--keyframe-every", type=int, default=None, help="override the preset (default 5)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sgn.data.synthetic import make_synthetic_dataset
+
+    if args.frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {args.frames}")
+    overrides = {}
+    if args.keyframe_every is not None:
+        if args.keyframe_every < 1:
+            raise ValueError(f"--keyframe-every must be >= 1, got {args.keyframe_every}")
+        overrides["keyframe_every"] = args.keyframe_every
+    seqs = [s.zfill(2) if s.isdigit() else s for s in args.sequences]
+    t0 = time.perf_counter()
+    with tqdm(total=len(seqs) * args.frames, unit="frame", desc="synthetic") as bar:
+        make_synthetic_dataset(args.out, seqs, args.frames, args.seed, args.preset, progress=bar.update, **overrides)
+    dt = time.perf_counter() - t0
+    log.info("wrote %d sequence(s) x %d frames to %s in %.1f s (%.2f s/frame); data config: %s",
+             len(seqs), args.frames, args.out / "dataset", dt, dt / (len(seqs) * args.frames), args.out / "synthetic.yaml")
+    return 0
