@@ -14,13 +14,16 @@ IGNORE = 255
 
 
 def _neg_log(x: torch.Tensor) -> torch.Tensor:
-    """``-log(x)`` with log clamped at -100, i.e. ``BCE(x, 1)``."""
-    return -torch.log(x).clamp_min(-100.0)
+    """``BCE(x, 1) = -log(x)`` with log clamped at -100 (and a finite gradient at 0, as in the reference)."""
+    x = x.clamp(0.0, 1.0)
+    return F.binary_cross_entropy(x, torch.ones_like(x), reduction="none")
 
 
 def _safe_ratio(num: torch.Tensor, den: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``num / den`` where ``den > 0``, else 1 (a term that is then skipped), and the mask."""
     ok = den > 0
-    return num / torch.where(ok, den, torch.ones_like(den)), ok
+    one = torch.ones_like(den)
+    return torch.where(ok, num / torch.where(ok, den, one), one), ok
 
 
 def weighted_ce(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
