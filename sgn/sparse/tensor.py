@@ -103,7 +103,7 @@ class SparseTensor:
         elif mask.shape != (x.shape[0],) + x.shape[2:] or mask.dtype != torch.bool:
             raise ValueError(f"mask must be bool of shape {(x.shape[0],) + tuple(x.shape[2:])}, "
                              f"got {mask.dtype} {tuple(mask.shape)}")
-        coords = mask.nonzero().int()
+        coords = mask.nonzero().int().contiguous()
         feats = x.permute(0, 2, 3, 4, 1)[mask]
         return cls(feats, coords, x.shape[2:], x.shape[0], check=False)
 

@@ -1,0 +1,130 @@
+// Kernel maps on the CPU: for every output site and kernel offset, the input row it reads.
+//   nbr [N_out, K] int32, -1 where the neighbour is inactive; offsets in weight order.
+#include "conv/conv.h"
+#include "hash/coord_hash.h"
+
+namespace sgn {
+
+namespace {
+void check_triple(at::IntArrayRef v, const char* name, int64_t min_value) {
+  TORCH_CHECK(v.size() == 3, "sgn: ", name, " must have 3 entries, got ", v.size());
+  for (auto x : v) TORCH_CHECK(x >= min_value, "sgn: ", name, " entries must be >= ", min_value, ", got ", v);
+}
+}  // namespace
+
+at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape, int64_t batch_size,
+                        at::IntArrayRef kernel_size, at::IntArrayRef dilation) {
+  check_coords(coords);
+  check_triple(kernel_size, "kernel_size", 1);
+  check_triple(dilation, "dilation", 1);
+  for (auto k : kernel_size) TORCH_CHECK(k % 2 == 1, "sgn: submanifold conv needs odd kernel_size, got ", kernel_size);
+  Grid g(batch_size, spatial_shape);
+  const int64_t n = coords.size(0);
+  const std::vector<int64_t> off = kernel_offsets(kernel_size, dilation, true);
+  const int64_t K = (int64_t)off.size() / 3, centre = K / 2;
+  auto nbr = at::full({n, K}, -1, at::kInt);
+  if (n == 0) return nbr;
+  OwnedHashTable h = coords_table(coords, g);
+  const HashTable& t = h.table;
+  const int32_t* c = coords.data_ptr<int32_t>();
+  int32_t* m = nbr.data_ptr<int32_t>();
+  // Mirror symmetry: j is i's neighbour at offset k iff i is j's at K-1-k, so only the
+  // offsets before the centre are looked up; each (j, K-1-k) is written by one i only.
+  at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i) {
+      const int32_t* p = c + 4 * i;
+      m[i * K + centre] = (int32_t)i;
+      for (int64_t k = 0; k < centre; ++k) {
+        const int64_t x = p[1] + off[3 * k], y = p[2] + off[3 * k + 1], z = p[3] + off[3 * k + 2];
+        if (!g.inside(x, y, z)) continue;
+        const int32_t j = t.find(g.key(p[0], x, y, z));
+        if (j < 0) continue;
+        m[i * K + k] = j;
+        m[(int64_t)j * K + (K - 1 - k)] = (int32_t)i;
+      }
+    }
+  });
+  return nbr;
+}
+
+std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape,
+                                                int64_t batch_size, at::IntArrayRef kernel_size,
+                                                at::IntArrayRef stride, at::IntArrayRef padding,
+                                                at::IntArrayRef dilation, at::IntArrayRef out_shape) {
+  check_coords(coords);
+  check_triple(kernel_size, "kernel_size", 1);
+  check_triple(stride, "stride", 1);
+  check_triple(padding, "padding", 0);
+  check_triple(dilation, "dilation", 1);
+  check_triple(out_shape, "out_shape", 1);
+  Grid g(batch_size, spatial_shape), go(batch_size, out_shape);
+  const int64_t n = coords.size(0);
+  const std::vector<int64_t> off = kernel_offsets(kernel_size, dilation, false);
+  const int64_t K = (int64_t)off.size() / 3;
+  if (n == 0) return {at::empty({0, 4}, at::kInt), at::empty({0, K}, at::kInt)};
+  OwnedHashTable h = coords_table(coords, g);
+  const HashTable& t = h.table;
+  const int32_t* c = coords.data_ptr<int32_t>();
+  const int64_t s[3] = {stride[0], stride[1], stride[2]}, pd[3] = {padding[0], padding[1], padding[2]};
+  // Candidate outputs: o = (p + pad - k*d) / stride where divisible and inside the output grid.
+  std::vector<int64_t> cand(n * K);
+  at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i) {
+      const int32_t* p = c + 4 * i;
+      for (int64_t k = 0; k < K; ++k) {
+        int64_t o[3];
+        bool ok = true;
+        for (int d = 0; d < 3 && ok; ++d) {
+          const int64_t num = p[1 + d] + pd[d] - off[3 * k + d];
+          ok = num >= 0 && num % s[d] == 0;
+          o[d] = ok ? num / s[d] : 0;
+        }
+        cand[i * K + k] = ok && go.inside(o[0], o[1], o[2]) ? go.key(p[0], o[0], o[1], o[2]) : -1;
+      }
+    }
+  });
+  std::vector<int64_t> out_keys = sorted_unique(cand.data(), n * K, go.num_keys());
+  const int64_t m_out = (int64_t)out_keys.size();
+  auto out_coords = at::empty({m_out, 4}, at::kInt);
+  auto nbr = at::full({m_out, K}, -1, at::kInt);
+  int32_t* oc = out_coords.data_ptr<int32_t>();
+  int32_t* m = nbr.data_ptr<int32_t>();
+  at::parallel_for(0, m_out, 1024, [&](int64_t a, int64_t b) {
+    for (int64_t r = a; r < b; ++r) {
+      int32_t* o = oc + 4 * r;
+      go.decode(out_keys[r], o);
+      for (int64_t k = 0; k < K; ++k) {
+        const int64_t x = o[1] * s[0] - pd[0] + off[3 * k];
+        const int64_t y = o[2] * s[1] - pd[1] + off[3 * k + 1];
+        const int64_t z = o[3] * s[2] - pd[2] + off[3 * k + 2];
+        if (g.inside(x, y, z)) m[r * K + k] = t.find(g.key(o[0], x, y, z));
+      }
+    }
+  });
+  return {out_coords, nbr};
+}
+
+at::Tensor invert_map_cpu(const at::Tensor& nbr, int64_t n_in) {
+  SGN_CHECK_CPU(nbr, "nbr");
+  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
+  SGN_CHECK_DIM(nbr, 2, "nbr");
+  SGN_CHECK_CONTIG(nbr, "nbr");
+  const int64_t n_out = nbr.size(0), K = nbr.size(1);
+  auto out = at::full({n_in, K}, -1, at::kInt);
+  const int32_t* m = nbr.data_ptr<int32_t>();
+  int32_t* o = out.data_ptr<int32_t>();
+  // For a fixed offset the map is injective both ways, so each (j, k) is written once.
+  at::parallel_for(0, n_out, 2048, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i)
+      for (int64_t k = 0; k < K; ++k) {
+        const int32_t j = m[i * K + k];
+        if (j >= 0) {
+          TORCH_CHECK(j < n_in, "sgn: nbr entry ", j, " out of range for n_in = ", n_in);
+          o[(int64_t)j * K + k] = (int32_t)i;
+        }
+      }
+  });
+  return out;
+}
+
+}  // namespace sgn

@@ -1,0 +1,332 @@
+// Sparse convolution on the CPU, deterministic by construction: outputs are split into
+// fixed tiles (independent of the thread count); each tile accumulates its offsets in
+// order; no two threads ever write the same row; no float atomics.
+#include <ATen/OpMathType.h>
+
+#include <cstring>
+#include <exception>
+#include <mutex>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "conv/conv.h"
+
+namespace sgn {
+
+namespace {
+
+constexpr int64_t kTileRows = 256;     // output rows per tile of the GEMM path
+constexpr int64_t kGradChunk = 4096;   // output rows per partial weight gradient
+
+template <typename T>
+inline at::Tensor view(const T* p, int64_t r, int64_t c) {
+  return at::from_blob(const_cast<T*>(p), {r, c}, at::TensorOptions().dtype(c10::CppTypeToScalarType<T>::value));
+}
+
+// c[m, n] = a[m, k] @ b[k, n]  (single-threaded inside a parallel region)
+template <typename T>
+inline void mm_into(const T* a, int64_t m, int64_t k, const T* b, int64_t n, T* c) {
+  auto C = view(c, m, n);
+  at::mm_out(C, view(a, m, k), view(b, k, n));
+}
+
+// c[k, n] += a[m, k]^T @ b[m, n], reduced over fixed blocks of kReduceRows rows in order:
+// BLAS may split a long reduction across threads differently with the thread count
+// (seen with MKL), so each GEMM gets a short one and the blocks are summed here.
+constexpr int64_t kReduceRows = 128;
+template <typename T>
+inline void addmm_tn(const T* a, int64_t m, int64_t k, const T* b, int64_t n, T* c, std::vector<T>& tmp) {
+  tmp.resize(k * n);
+  auto Tmp = view(tmp.data(), k, n);
+  for (int64_t r0 = 0; r0 < m; r0 += kReduceRows) {
+    const int64_t nr = std::min(kReduceRows, m - r0);
+    at::mm_out(Tmp, view(a + r0 * k, nr, k).t(), view(b + r0 * n, nr, n));
+    for (int64_t q = 0; q < k * n; ++q) c[q] += tmp[q];
+  }
+}
+
+// Runs f(0..n-1) inside an OpenMP team of at::get_num_threads() threads, even when n == 1,
+// so that BLAS calls inside f always run single-threaded: a multi-threaded GEMM may split
+// its reduction differently with the thread count, and results would not be bit-identical.
+template <typename F>
+void run_chunks(int64_t n, const F& f) {
+  std::exception_ptr err;
+  std::mutex mu;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(dynamic, 1) num_threads(at::get_num_threads())
+#endif
+  for (int64_t i = 0; i < n; ++i) {
+    try {
+      f(i);
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(mu);
+      if (!err) err = std::current_exception();
+    }
+  }
+  if (err) std::rethrow_exception(err);
+}
+
+void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& nbr, int64_t centre) {
+  SGN_CHECK_CPU(x, "features");
+  SGN_CHECK_CPU(weight, "weight");
+  SGN_CHECK_CPU(nbr, "nbr");
+  SGN_CHECK_DIM(x, 2, "features");
+  SGN_CHECK_DIM(weight, 3, "weight");
+  SGN_CHECK_DIM(nbr, 2, "nbr");
+  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
+  SGN_CHECK_CONTIG(x, "features");
+  SGN_CHECK_CONTIG(weight, "weight");
+  SGN_CHECK_CONTIG(nbr, "nbr");
+  TORCH_CHECK(x.scalar_type() == weight.scalar_type(), "sgn: features (", x.scalar_type(), ") and weight (",
+              weight.scalar_type(), ") must have the same dtype");
+  TORCH_CHECK(weight.size(0) == nbr.size(1), "sgn: weight has ", weight.size(0), " offsets, nbr has ", nbr.size(1));
+  TORCH_CHECK(x.size(1) == weight.size(1), "sgn: features have ", x.size(1), " channels, weight expects ",
+              weight.size(1));
+  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
+  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
+}
+
+bool use_fused(int64_t cin, int64_t cout, int64_t algo) {
+  if (algo == 1) return false;
+  if (algo == 2) return true;
+  return cin <= 32 && cout <= 32;
+}
+
+// -------------------------------------------------------------------- tiled GEMM path
+template <typename scalar_t>
+void forward_gemm(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr, scalar_t* out,
+                  int64_t n_out, int64_t K, int64_t cin, int64_t cout, int64_t centre) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t n_tiles = (n_out + kTileRows - 1) / kTileRows;
+  run_chunks(n_tiles, [&](int64_t tile) {
+    thread_local std::vector<scalar_t> gbuf, rbuf;
+    thread_local std::vector<acc_t> acc;
+    thread_local std::vector<int32_t> rows;
+    gbuf.resize(kTileRows * cin); rbuf.resize(kTileRows * cout); acc.resize(kTileRows * cout); rows.resize(kTileRows);
+    {
+      const int64_t r0 = tile * kTileRows, nr = std::min(kTileRows, n_out - r0);
+      for (int64_t r = 0; r < nr; ++r)
+        for (int64_t c = 0; c < cout; ++c) acc[r * cout + c] = bias ? (acc_t)bias[c] : acc_t(0);
+      for (int64_t k = 0; k < K; ++k) {
+        const scalar_t* wk = w + k * cin * cout;
+        if (k == centre) {
+          mm_into(x + r0 * cin, nr, cin, wk, cout, rbuf.data());
+          for (int64_t q = 0; q < nr * cout; ++q) acc[q] += (acc_t)rbuf[q];
+          continue;
+        }
+        int64_t cnt = 0;
+        for (int64_t r = 0; r < nr; ++r) {
+          const int32_t j = nbr[(r0 + r) * K + k];
+          if (j < 0) continue;
+          rows[cnt] = (int32_t)r;
+          std::memcpy(gbuf.data() + cnt * cin, x + (int64_t)j * cin, sizeof(scalar_t) * cin);
+          ++cnt;
+        }
+        if (cnt == 0) continue;
+        mm_into(gbuf.data(), cnt, cin, wk, cout, rbuf.data());
+        for (int64_t q = 0; q < cnt; ++q) {
+          acc_t* a = acc.data() + (int64_t)rows[q] * cout;
+          const scalar_t* s = rbuf.data() + q * cout;
+          for (int64_t c = 0; c < cout; ++c) a[c] += (acc_t)s[c];
+        }
+      }
+      scalar_t* o = out + r0 * cout;
+      for (int64_t q = 0; q < nr * cout; ++q) o[q] = (scalar_t)acc[q];
+    }
+  });
+}
+
+template <typename scalar_t>
+void weight_grad_gemm(const scalar_t* x, const scalar_t* g, const int32_t* nbr, scalar_t* gw, int64_t n_out,
+                      int64_t K, int64_t cin, int64_t cout, int64_t centre) {
+  const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk;
+  const int64_t wsize = K * cin * cout;
+  std::vector<scalar_t> partial(n_chunks * wsize, scalar_t(0));
+  run_chunks(n_chunks, [&](int64_t ch) {
+    thread_local std::vector<scalar_t> xb, gb, tmp;
+    xb.resize(kGradChunk * cin); gb.resize(kGradChunk * cout);
+    {
+      const int64_t r0 = ch * kGradChunk, nr = std::min(kGradChunk, n_out - r0);
+      scalar_t* pw = partial.data() + ch * wsize;
+      for (int64_t k = 0; k < K; ++k) {
+        if (k == centre) {
+          addmm_tn(x + r0 * cin, nr, cin, g + r0 * cout, cout, pw + k * cin * cout, tmp);
+          continue;
+        }
+        int64_t cnt = 0;
+        for (int64_t r = r0; r < r0 + nr; ++r) {
+          const int32_t j = nbr[r * K + k];
+          if (j < 0) continue;
+          std::memcpy(xb.data() + cnt * cin, x + (int64_t)j * cin, sizeof(scalar_t) * cin);
+          std::memcpy(gb.data() + cnt * cout, g + r * cout, sizeof(scalar_t) * cout);
+          ++cnt;
+        }
+        if (cnt) addmm_tn(xb.data(), cnt, cin, gb.data(), cout, pw + k * cin * cout, tmp);
+      }
+    }
+  });
+  // partial sums in chunk order: the result does not depend on the thread count
+  at::parallel_for(0, wsize, 4096, [&](int64_t a, int64_t b) {
+    for (int64_t q = a; q < b; ++q) {
+      at::opmath_type<scalar_t> s = 0;
+      for (int64_t ch = 0; ch < n_chunks; ++ch) s += partial[ch * wsize + q];
+      gw[q] = (scalar_t)s;
+    }
+  });
+}
+
+// -------------------------------------------------------------------- fused row path
+// One output row at a time, accumulators in registers: best when channels are few and
+// the GEMM path would be bound by its gathers (the SVPN's 16 channels).
+template <typename scalar_t, int COUT>
+void forward_fused_fixed(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr,
+                         scalar_t* out, int64_t n_out, int64_t K, int64_t cin) {
+  using acc_t = at::opmath_type<scalar_t>;
+  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i) {
+      acc_t acc[COUT];
+      for (int c = 0; c < COUT; ++c) acc[c] = bias ? (acc_t)bias[c] : acc_t(0);
+      const int32_t* nb = nbr + i * K;
+      for (int64_t k = 0; k < K; ++k) {
+        const int32_t j = nb[k];
+        if (j < 0) continue;
+        const scalar_t* xr = x + (int64_t)j * cin;
+        const scalar_t* wk = w + k * cin * COUT;
+        for (int64_t ci = 0; ci < cin; ++ci) {
+          const acc_t xv = (acc_t)xr[ci];
+          const scalar_t* wr = wk + ci * COUT;
+          for (int c = 0; c < COUT; ++c) acc[c] += xv * (acc_t)wr[c];
+        }
+      }
+      scalar_t* o = out + i * COUT;
+      for (int c = 0; c < COUT; ++c) o[c] = (scalar_t)acc[c];
+    }
+  });
+}
+
+template <typename scalar_t>
+void forward_fused_any(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr,
+                       scalar_t* out, int64_t n_out, int64_t K, int64_t cin, int64_t cout) {
+  using acc_t = at::opmath_type<scalar_t>;
+  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
+    std::vector<acc_t> acc(cout);
+    for (int64_t i = a; i < b; ++i) {
+      for (int64_t c = 0; c < cout; ++c) acc[c] = bias ? (acc_t)bias[c] : acc_t(0);
+      const int32_t* nb = nbr + i * K;
+      for (int64_t k = 0; k < K; ++k) {
+        const int32_t j = nb[k];
+        if (j < 0) continue;
+        const scalar_t* xr = x + (int64_t)j * cin;
+        const scalar_t* wk = w + k * cin * cout;
+        for (int64_t ci = 0; ci < cin; ++ci) {
+          const acc_t xv = (acc_t)xr[ci];
+          const scalar_t* wr = wk + ci * cout;
+          for (int64_t c = 0; c < cout; ++c) acc[c] += xv * (acc_t)wr[c];
+        }
+      }
+      scalar_t* o = out + i * cout;
+      for (int64_t c = 0; c < cout; ++c) o[c] = (scalar_t)acc[c];
+    }
+  });
+}
+
+template <typename scalar_t>
+void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr, scalar_t* gw, int64_t n_out,
+                       int64_t K, int64_t cin, int64_t cout) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk;
+  const int64_t wsize = K * cin * cout;
+  std::vector<acc_t> partial(n_chunks * wsize, acc_t(0));
+  at::parallel_for(0, n_chunks, 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t ch = c0; ch < c1; ++ch) {
+      acc_t* pw = partial.data() + ch * wsize;
+      const int64_t r1 = std::min(n_out, (ch + 1) * kGradChunk);
+      for (int64_t i = ch * kGradChunk; i < r1; ++i) {
+        const scalar_t* gr = g + i * cout;
+        for (int64_t k = 0; k < K; ++k) {
+          const int32_t j = nbr[i * K + k];
+          if (j < 0) continue;
+          const scalar_t* xr = x + (int64_t)j * cin;
+          acc_t* pk = pw + k * cin * cout;
+          for (int64_t ci = 0; ci < cin; ++ci) {
+            const acc_t xv = (acc_t)xr[ci];
+            acc_t* pr = pk + ci * cout;
+            for (int64_t c = 0; c < cout; ++c) pr[c] += xv * (acc_t)gr[c];
+          }
+        }
+      }
+    }
+  });
+  at::parallel_for(0, wsize, 4096, [&](int64_t a, int64_t b) {
+    for (int64_t q = a; q < b; ++q) {
+      acc_t s = 0;
+      for (int64_t ch = 0; ch < n_chunks; ++ch) s += partial[ch * wsize + q];
+      gw[q] = (scalar_t)s;
+    }
+  });
+}
+
+}  // namespace
+
+at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
+                            const at::Tensor& nbr, int64_t centre, int64_t algo) {
+  check_conv_args(x, weight, nbr, centre);
+  const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
+  at::Tensor b;
+  if (bias.has_value() && bias->defined()) {
+    b = bias->contiguous();
+    TORCH_CHECK(b.dim() == 1 && b.size(0) == cout, "sgn: bias must be [", cout, "], got ", b.sizes());
+    TORCH_CHECK(b.scalar_type() == x.scalar_type(), "sgn: bias dtype ", b.scalar_type(), " != ", x.scalar_type());
+  }
+  auto out = at::empty({n_out, cout}, x.options());
+  if (n_out == 0) return out;
+  const bool fused = use_fused(cin, cout, algo);
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_conv_forward", [&] {
+    const scalar_t* xp = x.data_ptr<scalar_t>();
+    const scalar_t* wp = weight.data_ptr<scalar_t>();
+    const scalar_t* bp = b.defined() ? b.data_ptr<scalar_t>() : nullptr;
+    const int32_t* mp = nbr.data_ptr<int32_t>();
+    scalar_t* op = out.data_ptr<scalar_t>();
+    if (!fused) {
+      forward_gemm<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, centre);
+    } else if (cout == 16) {
+      forward_fused_fixed<scalar_t, 16>(xp, wp, bp, mp, op, n_out, K, cin);
+    } else if (cout == 8) {
+      forward_fused_fixed<scalar_t, 8>(xp, wp, bp, mp, op, n_out, K, cin);
+    } else if (cout == 32) {
+      forward_fused_fixed<scalar_t, 32>(xp, wp, bp, mp, op, n_out, K, cin);
+    } else {
+      forward_fused_any<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout);
+    }
+  });
+  return out;
+}
+
+at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
+                                int64_t centre, int64_t algo) {
+  SGN_CHECK_CPU(grad_out, "grad_out");
+  SGN_CHECK_DIM(grad_out, 2, "grad_out");
+  SGN_CHECK_CONTIG(grad_out, "grad_out");
+  SGN_CHECK_CONTIG(x, "features");
+  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
+  SGN_CHECK_CONTIG(nbr, "nbr");
+  TORCH_CHECK(grad_out.size(0) == nbr.size(0), "sgn: grad_out has ", grad_out.size(0), " rows, nbr ", nbr.size(0));
+  TORCH_CHECK(x.scalar_type() == grad_out.scalar_type(), "sgn: features and grad_out dtypes differ");
+  const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
+  auto gw = at::zeros({K, cin, cout}, x.options());
+  if (n_out == 0) return gw;
+  const bool fused = use_fused(cin, cout, algo);
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_conv_weight_grad", [&] {
+    if (fused)
+      weight_grad_fused<scalar_t>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(), nbr.data_ptr<int32_t>(),
+                                  gw.data_ptr<scalar_t>(), n_out, K, cin, cout);
+    else
+      weight_grad_gemm<scalar_t>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(), nbr.data_ptr<int32_t>(),
+                                 gw.data_ptr<scalar_t>(), n_out, K, cin, cout, centre);
+  });
+  return gw;
+}
+
+}  // namespace sgn

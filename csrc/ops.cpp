@@ -1,0 +1,69 @@
+// The op schemas of the sgn extension, in one place, and their CPU kernels.
+// Python autograd wrappers live in sgn/sparse/functional.py.
+#include <torch/library.h>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "conv/conv.h"
+#include "hash/coord_hash.h"
+#include "scatter/scatter.h"
+
+#include <Python.h>
+
+namespace {
+bool built_with_cuda() {
+#ifdef SGN_WITH_CUDA
+  return true;
+#else
+  return false;
+#endif
+}
+bool built_with_openmp() {
+#ifdef _OPENMP
+  return true;
+#else
+  return false;
+#endif
+}
+int64_t num_threads() { return at::get_num_threads(); }
+}  // namespace
+
+TORCH_LIBRARY(sgn, m) {
+  m.def("built_with_cuda() -> bool", &built_with_cuda);
+  m.def("built_with_openmp() -> bool", &built_with_openmp);
+  m.def("num_threads() -> int", &num_threads);
+  m.def("hash_build(Tensor keys, int capacity) -> (Tensor, Tensor)");
+  m.def("hash_query(Tensor table_keys, Tensor table_vals, Tensor queries) -> Tensor");
+  m.def("unique_coords(Tensor coords) -> (Tensor, Tensor, Tensor)");
+  m.def("subm_map(Tensor coords, int[] spatial_shape, int batch_size, int[] kernel_size, int[] dilation) -> Tensor");
+  m.def("conv_map(Tensor coords, int[] spatial_shape, int batch_size, int[] kernel_size, int[] stride, "
+        "int[] padding, int[] dilation, int[] out_shape) -> (Tensor, Tensor)");
+  m.def("invert_map(Tensor nbr, int n_in) -> Tensor");
+  m.def("conv_forward(Tensor x, Tensor weight, Tensor? bias, Tensor nbr, int centre, int algo=0) -> Tensor");
+  m.def("conv_weight_grad(Tensor x, Tensor grad_out, Tensor nbr, int centre, int algo=0) -> Tensor");
+  m.def("scatter_sum(Tensor src, Tensor index, int dim_size) -> Tensor");
+  m.def("scatter_count(Tensor index, int dim_size) -> Tensor");
+  m.def("scatter_max(Tensor src, Tensor index, int dim_size) -> (Tensor, Tensor)");
+}
+
+TORCH_LIBRARY_IMPL(sgn, CPU, m) {
+  m.impl("hash_build", &sgn::hash_build);
+  m.impl("hash_query", &sgn::hash_query);
+  m.impl("unique_coords", &sgn::unique_coords_cpu);
+  m.impl("subm_map", &sgn::subm_map_cpu);
+  m.impl("conv_map", &sgn::conv_map_cpu);
+  m.impl("invert_map", &sgn::invert_map_cpu);
+  m.impl("conv_forward", &sgn::conv_forward_cpu);
+  m.impl("conv_weight_grad", &sgn::conv_weight_grad_cpu);
+  m.impl("scatter_sum", &sgn::scatter_sum_cpu);
+  m.impl("scatter_count", &sgn::scatter_count_cpu);
+  m.impl("scatter_max", &sgn::scatter_max_cpu);
+}
+
+// `import sgn._C` loads this library, which registers the ops above; the module itself is empty.
+extern "C" PyObject* PyInit__C(void) {
+  static struct PyModuleDef def = {PyModuleDef_HEAD_INIT, "_C", "sgn C++ ops (torch.ops.sgn)", -1, nullptr};
+  return PyModule_Create(&def);
+}

@@ -1,0 +1,117 @@
+// Scatter reductions on the CPU. Rows are grouped by slot with a stable counting sort,
+// then every slot is reduced over its rows in their original order, slots in parallel:
+// deterministic, no atomics, and the first row wins ties of a max.
+#include <ATen/OpMathType.h>
+
+#include <limits>
+
+#include "common.h"
+#include "scatter/scatter.h"
+
+namespace sgn {
+
+namespace {
+
+struct Groups {
+  std::vector<int64_t> ptr;    // [M + 1]
+  std::vector<int64_t> rows;   // [N], rows of slot m at ptr[m]..ptr[m+1], ascending
+};
+
+Groups group_rows(const int64_t* index, int64_t n, int64_t m) {
+  Groups g;
+  g.ptr.assign(m + 1, 0);
+  for (int64_t i = 0; i < n; ++i) {
+    TORCH_CHECK(index[i] >= 0 && index[i] < m, "sgn: index[", i, "] = ", index[i], " is outside [0, ", m, ")");
+    ++g.ptr[index[i] + 1];
+  }
+  for (int64_t s = 0; s < m; ++s) g.ptr[s + 1] += g.ptr[s];
+  std::vector<int64_t> fill(g.ptr.begin(), g.ptr.end() - 1);
+  g.rows.resize(n);
+  for (int64_t i = 0; i < n; ++i) g.rows[fill[index[i]]++] = i;
+  return g;
+}
+
+void check_scatter_args(const at::Tensor& src, const at::Tensor& index, int64_t dim_size) {
+  SGN_CHECK_CPU(src, "src");
+  SGN_CHECK_CPU(index, "index");
+  SGN_CHECK_DIM(src, 2, "src");
+  SGN_CHECK_DIM(index, 1, "index");
+  SGN_CHECK_DTYPE(index, at::kLong, "index");
+  SGN_CHECK_CONTIG(src, "src");
+  SGN_CHECK_CONTIG(index, "index");
+  TORCH_CHECK(index.size(0) == src.size(0), "sgn: index has ", index.size(0), " entries for ", src.size(0), " rows");
+  TORCH_CHECK(dim_size >= 0, "sgn: dim_size must be >= 0, got ", dim_size);
+}
+
+}  // namespace
+
+at::Tensor scatter_count_cpu(const at::Tensor& index, int64_t dim_size) {
+  SGN_CHECK_CPU(index, "index");
+  SGN_CHECK_DTYPE(index, at::kLong, "index");
+  auto idx = index.contiguous();
+  auto out = at::zeros({dim_size}, at::kLong);
+  const int64_t* ip = idx.data_ptr<int64_t>();
+  int64_t* op = out.data_ptr<int64_t>();
+  for (int64_t i = 0; i < idx.numel(); ++i) {
+    TORCH_CHECK(ip[i] >= 0 && ip[i] < dim_size, "sgn: index[", i, "] = ", ip[i], " is outside [0, ", dim_size, ")");
+    ++op[ip[i]];
+  }
+  return out;
+}
+
+at::Tensor scatter_sum_cpu(const at::Tensor& src, const at::Tensor& index, int64_t dim_size) {
+  check_scatter_args(src, index, dim_size);
+  const int64_t n = src.size(0), c = src.size(1);
+  auto out = at::zeros({dim_size, c}, src.options());
+  if (n == 0 || dim_size == 0) return out;
+  Groups g = group_rows(index.data_ptr<int64_t>(), n, dim_size);
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_sum", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    const scalar_t* s = src.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
+      std::vector<acc_t> acc(c);
+      for (int64_t m = a; m < b; ++m) {
+        std::fill(acc.begin(), acc.end(), acc_t(0));
+        for (int64_t p = g.ptr[m]; p < g.ptr[m + 1]; ++p) {
+          const scalar_t* r = s + g.rows[p] * c;
+          for (int64_t j = 0; j < c; ++j) acc[j] += (acc_t)r[j];
+        }
+        for (int64_t j = 0; j < c; ++j) o[m * c + j] = (scalar_t)acc[j];
+      }
+    });
+  });
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor> scatter_max_cpu(const at::Tensor& src, const at::Tensor& index,
+                                                   int64_t dim_size) {
+  check_scatter_args(src, index, dim_size);
+  const int64_t n = src.size(0), c = src.size(1);
+  auto out = at::zeros({dim_size, c}, src.options());
+  auto arg = at::full({dim_size, c}, n, at::kLong);
+  if (n == 0 || dim_size == 0) return {out, arg};
+  Groups g = group_rows(index.data_ptr<int64_t>(), n, dim_size);
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_max", [&] {
+    const scalar_t* s = src.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    int64_t* ap = arg.data_ptr<int64_t>();
+    at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
+      for (int64_t m = a; m < b; ++m) {
+        const int64_t p0 = g.ptr[m], p1 = g.ptr[m + 1];
+        if (p0 == p1) continue;
+        const scalar_t* first = s + g.rows[p0] * c;
+        for (int64_t j = 0; j < c; ++j) { o[m * c + j] = first[j]; ap[m * c + j] = g.rows[p0]; }
+        for (int64_t p = p0 + 1; p < p1; ++p) {
+          const int64_t row = g.rows[p];
+          const scalar_t* r = s + row * c;
+          for (int64_t j = 0; j < c; ++j)
+            if (r[j] > o[m * c + j]) { o[m * c + j] = r[j]; ap[m * c + j] = row; }
+        }
+      }
+    });
+  });
+  return {out, arg};
+}
+
+}  // namespace sgn
