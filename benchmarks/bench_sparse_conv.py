@@ -1,0 +1,266 @@
+"""Sparse-conv benchmark: ours vs spconv 2.3.8 (CPU, optional) vs dense nn.Conv3d, side by side.
+
+    python benchmarks/bench_sparse_conv.py            # full run (a few minutes on 2 cores)
+    python benchmarks/bench_sparse_conv.py --quick    # smoke run (seconds)
+
+Prints a table and writes JSON (default benchmarks/results/sparse_conv.json). Times are
+medians over repeats; GFLOP/s = 2 x pairs x Cin x Cout / time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import torch
+
+import sgn.sparse as sp
+from sgn.sparse import functional as SF
+
+try:  # optional, timing only (its CPU path is not a correctness oracle)
+    import spconv.pytorch as spconv
+    import spconv.pytorch.ops as _spops
+
+    _spops.get_current_stream = lambda: 0  # its CPU backward asks a CPU build of torch for a CUDA stream
+except Exception as exc:  # noqa: BLE001
+    spconv = None
+    SPCONV_ERROR = f"{type(exc).__name__}: {exc}"
+
+
+def median_time(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def surface_scene(shape, target: int, seed: int) -> torch.Tensor:
+    """Coherent occupancy like a driving scene: a ground plane plus solid boxes, ~``target`` voxels.
+    Returns coords [N, 4] int32 sorted (batch 0)."""
+    g = torch.Generator().manual_seed(seed)
+    X, Y, Z = shape
+    occ = torch.zeros(shape, dtype=torch.bool)
+    occ[:, :, : max(1, Z // 16)] = True  # ground
+    while int(occ.sum()) < target:
+        sx, sy = (int(v) for v in torch.randint(X // 32 + 2, X // 6 + 3, (2,), generator=g))
+        sz = int(torch.randint(Z // 8 + 1, Z // 2 + 2, (1,), generator=g))
+        x0 = int(torch.randint(0, X - sx, (1,), generator=g))
+        y0 = int(torch.randint(0, Y - sy, (1,), generator=g))
+        occ[x0:x0 + sx, y0:y0 + sy, : min(Z, sz)] = True
+    coords = occ.nonzero()
+    if coords.shape[0] > target:  # trim the last box's excess deterministically
+        keep = torch.randperm(coords.shape[0], generator=g)[:target].sort().values
+        coords = coords[keep]
+    return torch.cat([torch.zeros(coords.shape[0], 1, dtype=torch.long), coords], 1).int().contiguous()
+
+
+def mm_gflops(c: int, rows: int = 65536, repeats: int = 10) -> float:
+    a, b = torch.randn(rows, c), torch.randn(c, c)
+    t = median_time(lambda: a @ b, repeats)
+    return 2 * rows * c * c / t / 1e9
+
+
+class Case:
+    def __init__(self, name, shape, coords, cin, cout, kernel, stride=1, padding=0, subm=True):
+        self.name, self.shape, self.coords = name, shape, coords
+        self.cin, self.cout, self.kernel, self.stride, self.padding, self.subm = cin, cout, kernel, stride, padding, subm
+        self.features = torch.randn(coords.shape[0], cin)
+
+
+def bench_ours(case: Case, repeats: int) -> dict:
+    torch.manual_seed(0)
+    if case.subm:
+        conv = sp.SubMConv3d(case.cin, case.cout, case.kernel, bias=False)
+    else:
+        conv = sp.SparseConv3d(case.cin, case.cout, case.kernel, stride=case.stride, padding=case.padding, bias=False)
+
+    def make():
+        return sp.SparseTensor(case.features, case.coords, case.shape, 1, check=False)
+
+    x = make()
+    with torch.no_grad():
+        y = conv(x)  # builds and caches the map on x
+    kmap = next(v.kmap if hasattr(v, "kmap") else v for k, v in x._cache.items() if k[0] == x._token)
+    pairs = kmap.num_pairs
+    with torch.no_grad():
+        t_cached = median_time(lambda: conv(x), repeats)
+        t_full = median_time(lambda: conv(make()), repeats)
+        t_map = median_time(lambda: SF.subm_kernel_map(make(), conv.kernel_size, conv.dilation) if case.subm
+                            else SF.strided_kernel_map(make(), conv.kernel_size, conv.stride, conv.padding,
+                                                       conv.dilation), repeats)
+    feats = case.features.clone().requires_grad_(True)
+
+    def fwd_bwd():
+        xx = sp.SparseTensor(feats, case.coords, case.shape, 1, check=False)
+        conv(xx).features.sum().backward()
+
+    t_fb = median_time(fwd_bwd, repeats)
+    return dict(pairs=pairs, out_sites=y.num_sites, fwd_cached_ms=t_cached * 1e3, fwd_ms=t_full * 1e3,
+                map_ms=t_map * 1e3, fwd_bwd_ms=t_fb * 1e3,
+                gflops_cached=2 * pairs * case.cin * case.cout / t_cached / 1e9)
+
+
+def bench_spconv(case: Case, repeats: int) -> dict | None:
+    if spconv is None:
+        return None
+    torch.manual_seed(0)
+    if case.subm:
+        conv = spconv.SubMConv3d(case.cin, case.cout, case.kernel, bias=False, indice_key="k")
+    else:
+        conv = spconv.SparseConv3d(case.cin, case.cout, case.kernel, stride=case.stride, padding=case.padding,
+                                   bias=False, indice_key="k")
+
+    def make(feats=case.features):
+        return spconv.SparseConvTensor(feats, case.coords, list(case.shape), 1)
+
+    with torch.no_grad():
+        x = make()
+        y = conv(x)
+        t_cached = None  # spconv reuses maps of submanifold convs only
+        if case.subm:
+            cached = make()
+            cached.indice_dict = y.indice_dict
+            t_cached = median_time(lambda: conv(cached), repeats)
+        t_full = median_time(lambda: conv(make()), repeats)
+    feats = case.features.clone().requires_grad_(True)
+
+    def fwd_bwd():
+        conv(make(feats)).features.sum().backward()
+
+    t_fb = median_time(fwd_bwd, repeats)
+    return dict(fwd_cached_ms=None if t_cached is None else t_cached * 1e3, fwd_ms=t_full * 1e3, fwd_bwd_ms=t_fb * 1e3)
+
+
+def bench_dense(case: Case, repeats: int) -> dict | None:
+    if math_prod(case.shape) * max(case.cin, case.cout) > 64 * 2**20:
+        return None  # the dense volume would not be a sensible baseline at this size
+    k = case.kernel
+    conv = torch.nn.Conv3d(case.cin, case.cout, k, stride=case.stride if not case.subm else 1,
+                           padding=(k // 2) if case.subm else case.padding, bias=False)
+    dense = sp.SparseTensor(case.features, case.coords, case.shape, 1, check=False).dense()
+    with torch.no_grad():
+        t = median_time(lambda: conv(dense), max(1, repeats // 2))
+    d = dense.clone().requires_grad_(True)
+    t_fb = median_time(lambda: conv(d).sum().backward(), max(1, repeats // 2))
+    return dict(fwd_ms=t * 1e3, fwd_bwd_ms=t_fb * 1e3)
+
+
+def math_prod(v):
+    out = 1
+    for x in v:
+        out *= x
+    return out
+
+
+def bench_scatter(n: int, c: int, repeats: int) -> list[dict]:
+    coords = surface_scene((256, 256, 32), n, seed=5)
+    pts = coords.repeat(3, 1)[torch.randperm(3 * n, generator=torch.Generator().manual_seed(0))].contiguous()
+    rows = []
+    t_ours = median_time(lambda: sp.unique_coords(pts), repeats)
+    t_ref = median_time(lambda: torch.unique(pts, dim=0, return_inverse=True, return_counts=True), repeats)
+    rows.append(dict(op=f"unique_coords {pts.shape[0]} coords", ours_ms=t_ours * 1e3, ref_ms=t_ref * 1e3,
+                     ref="torch.unique(dim=0)"))
+    _, inverse, _ = sp.unique_coords(pts)
+    m = int(inverse.max()) + 1
+    src = torch.randn(pts.shape[0], c, requires_grad=True)
+    idx2 = inverse.unsqueeze(1).expand(-1, c)
+
+    def ours_mean():
+        sp.scatter_mean(src, inverse, m).sum().backward()
+
+    def ref_mean():
+        torch.zeros(m, c).scatter_reduce(0, idx2, src, "mean", include_self=False).sum().backward()
+
+    def ours_max():
+        sp.scatter_max(src, inverse, m)[0].sum().backward()
+
+    def ref_max():
+        torch.zeros(m, c).scatter_reduce(0, idx2, src, "amax", include_self=False).sum().backward()
+
+    for name, a, b in [("scatter_mean fwd+bwd", ours_mean, ref_mean), ("scatter_max fwd+bwd", ours_max, ref_max)]:
+        rows.append(dict(op=f"{name} {pts.shape[0]}x{c}", ours_ms=median_time(a, repeats) * 1e3,
+                         ref_ms=median_time(b, repeats) * 1e3, ref="torch.scatter_reduce"))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small grids and few repeats (a smoke run)")
+    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "sparse_conv.json"))
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    repeats = args.repeats or (2 if args.quick else 7)
+    s = 4 if args.quick else 1  # shrink factor of the grids in quick mode
+    g128 = (128 // s, 128 // s, 16)
+    g256 = (256 // s, 256 // s, 32)
+    sites = math_prod(g128)
+    cases = []
+    for occ in ([0.15] if args.quick else [0.05, 0.15, 0.30]):
+        coords = surface_scene(g128, int(occ * sites), seed=1)
+        cases.append(Case(f"(a) {g128} 128->128 k3 {int(occ * 100)}%", g128, coords, 128, 128, 3))
+        cases.append(Case(f"(b) {g128} 128->128 k1 {int(occ * 100)}%", g128, coords, 128, 128, 1))
+        if occ == 0.15:
+            cases.append(Case(f"(d) {g128} 128->128 k3 s2 15%", g128, coords, 128, 128, 3, 2, 1, subm=False))
+    for nv in ([60000 // s**2] if args.quick else [60000, 120000]):
+        cases.append(Case(f"(c) {g256} 16->16 k3 {nv} vox", g256, surface_scene(g256, nv, seed=2), 16, 16, 3))
+    mm_rate = mm_gflops(128)
+    results = []
+    for case in cases:
+        print(f"running {case.name} ...", file=sys.stderr, flush=True)
+        results.append(dict(case=case.name, sites=case.coords.shape[0], ours=bench_ours(case, repeats),
+                            spconv=bench_spconv(case, repeats), dense=bench_dense(case, repeats)))
+    scatter = bench_scatter(120000 // (s * s), 16, repeats)
+    report = dict(machine=dict(platform=platform.platform(), threads=args.threads, torch=torch.__version__,
+                               backend=sp.backend_info()["backend"], mm_gflops_128=mm_rate,
+                               spconv=None if spconv is None else getattr(spconv, "__version__", "2.3.8")),
+                  quick=args.quick, repeats=repeats, conv=results, scatter=scatter)
+    if spconv is None:
+        report["spconv_skipped"] = SPCONV_ERROR
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=2)
+    print_table(report)
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def fmt(v, nd=1):
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def print_table(report: dict) -> None:
+    m = report["machine"]
+    print(f"\ntorch.mm 128x128 rate: {m['mm_gflops_128']:.1f} GFLOP/s, {m['threads']} threads, backend {m['backend']}"
+          + ("" if report.get("spconv_skipped") is None else f"  (spconv skipped: {report['spconv_skipped']})"))
+    head = (f"| {'case':<36} | {'sites':>7} | {'map ms':>7} | {'fwd cached':>10} | {'% mm':>5} | {'fwd ms':>7} | "
+            f"{'spconv fwd':>10} | {'x':>5} | {'fwd+bwd':>8} | {'spconv f+b':>10} | {'x':>5} | {'dense fwd':>9} |")
+    print(head)
+    print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
+    for r in report["conv"]:
+        o, s, d = r["ours"], r["spconv"] or {}, r["dense"] or {}
+        sf, sfb = s.get("fwd_ms"), s.get("fwd_bwd_ms")
+        print(f"| {r['case']:<36} | {r['sites']:>7} | {fmt(o['map_ms']):>7} | {fmt(o['fwd_cached_ms']):>10} | "
+              f"{100 * o['gflops_cached'] / m['mm_gflops_128']:>5.0f} | {fmt(o['fwd_ms']):>7} | {fmt(sf):>10} | "
+              f"{fmt(sf / o['fwd_ms'] if sf else None):>5} | {fmt(o['fwd_bwd_ms']):>8} | {fmt(sfb):>10} | "
+              f"{fmt(sfb / o['fwd_bwd_ms'] if sfb else None):>5} | {fmt(d.get('fwd_ms')):>9} |")
+    print()
+    print(f"| {'op':<40} | {'ours ms':>8} | {'reference ms':>12} | {'speed-up':>8} | reference |")
+    print(f"|{'-' * 42}|{'-' * 10}|{'-' * 14}|{'-' * 10}|-----------|")
+    for r in report["scatter"]:
+        print(f"| {r['op']:<40} | {r['ours_ms']:>8.2f} | {r['ref_ms']:>12.2f} | {r['ref_ms'] / r['ours_ms']:>8.1f} | "
+              f"{r['ref']} |")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
