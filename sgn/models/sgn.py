@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any, Mapping, Sequence
 
@@ -49,6 +50,7 @@ class SGN(nn.Module):
         self.seed_threshold = float(seed_threshold)
         self.min_seeds = int(min_seeds)
         self.check_inputs = check_inputs
+        self.stage_timer = None  # optional callable name -> context manager (benchmarks)
         bb = dict(depth=50, width=64, out_indices=(3,), frozen_stages=1, pretrained=None)
         bb.update(backbone or {})
         self.image_encoder = ImageEncoder(bb["depth"], bb["width"], bb["out_indices"], C, bb["frozen_stages"],
@@ -115,38 +117,50 @@ class SGN(nn.Module):
         few = mask.flatten(1).sum(1) < self.min_seeds
         return mask | few.view(-1, 1, 1, 1)
 
-    def aggregate(self, x3d: torch.Tensor, mask: torch.Tensor, seed_coords: torch.Tensor,
-                  seed_feats: torch.Tensor, guidance: torch.Tensor) -> torch.Tensor:
+    def aggregate(self, x3d: torch.Tensor, seed_coords: torch.Tensor, seed_feats: torch.Tensor,
+                  guidance: torch.Tensor) -> torch.Tensor:
         """Seeds take the SGB features, the rest mlp_prior(F3D'); concat F_o -> [B, C+8, Xf, Yf, Zf]."""
         prior = self.mlp_prior(x3d.permute(0, 2, 3, 4, 1))  # [B, X, Y, Z, C]
         c = seed_coords.long()
         vox = prior.index_put((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), seed_feats)
         return torch.cat([vox.permute(0, 4, 1, 2, 3), guidance], 1)
 
+    def _stage(self, name: str):
+        """Context of one forward stage; a no-op unless a profiler set ``self.stage_timer``."""
+        return self.stage_timer(name) if self.stage_timer is not None else contextlib.nullcontext()
+
     def forward(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         if self.check_inputs:
             self._validate(batch)
         img = batch["img"]
         B = img.shape[0]
-        feats = self.encode_images(img)
-        x3d = self.flosp(feats, batch["proj_uv"], batch["fov_mask"], self.feature_grid)
-        x3d = self.bottleneck(x3d)
         out: dict[str, torch.Tensor] = {}
+        with self._stage("encoder"):
+            feats = self.encode_images(img)
+        with self._stage("flosp"):
+            x3d = self.flosp(feats, batch["proj_uv"], batch["fov_mask"], self.feature_grid)
+            x3d = self.bottleneck(x3d)
         if self.training:
-            out["geo_logits"] = self.geometry_head(x3d)
-        occ, guidance = self.svpn(batch["points"], batch["points_batch"], B)
+            with self._stage("geometry"):
+                out["geo_logits"] = self.geometry_head(x3d)
+        with self._stage("svpn"):
+            occ, guidance = self.svpn(batch["points"], batch["points_batch"], B)
         out["occ_logits"], out["guidance"] = occ, guidance
-        mask = self.select_seeds(occ)
-        coords = mask.nonzero().int()  # [N_s, 4] sorted by (b, x, y, z)
-        if self.dense_sgm:
-            dense = self.sgb(x3d).permute(0, 2, 3, 4, 1)
-            seed_feats = dense[mask]
-        else:
-            seed_feats = self.sgb(x3d.permute(0, 2, 3, 4, 1)[mask], coords, B)
-        out["seed_logits"] = self.sem_head(seed_feats)
+        with self._stage("sgm"):
+            mask = self.select_seeds(occ)
+            coords = mask.nonzero().int()  # [N_s, 4] sorted by (b, x, y, z)
+            if self.dense_sgm:
+                seed_feats = self.sgb(x3d).permute(0, 2, 3, 4, 1)[mask]
+            else:
+                seed_feats = self.sgb(x3d.permute(0, 2, 3, 4, 1)[mask], coords, B)
+            out["seed_logits"] = self.sem_head(seed_feats)
         out["seed_coords"] = coords
-        agg = self.aggregate(x3d, mask, coords, seed_feats, guidance)
-        out["ssc_logits"] = self.ssc_head(self.mssp(agg))
+        with self._stage("aggregate"):
+            agg = self.aggregate(x3d, coords, seed_feats, guidance)
+        with self._stage("mssp"):
+            vox = self.mssp(agg)
+        with self._stage("head"):
+            out["ssc_logits"] = self.ssc_head(vox)
         return out
 
     def loss(self, out: Mapping[str, torch.Tensor], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:

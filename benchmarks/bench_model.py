@@ -1,0 +1,222 @@
+"""Model benchmark: forward latency (median) and peak memory of SGN-S, SGN-L and SGN-tiny, batch 1,
+split by stage, for the sparse SGM and for the same model with a dense 3D-conv SGM ("dense baseline").
+
+    python benchmarks/bench_model.py                 # full: real input size (370x1220, 256x256x32)
+    python benchmarks/bench_model.py --quick         # seconds: sgn_tiny only, 1 repeat
+    python benchmarks/bench_model.py --models sgn_l_semantickitti --repeats 3 --json out.json
+
+Every (model, SGM variant) runs in its own subprocess, so its peak memory is its own: on
+CPU the peak resident set size (``ru_maxrss``) minus the resident size before the first
+forward; on CUDA ``torch.cuda.max_memory_allocated``. Weights are random (latency and
+memory do not depend on them) except that the seed threshold is calibrated so that a
+fixed share of the feature voxels are seeds (``--seed-ratio``, default 0.10: roughly the
+occupied share of a SemanticKITTI 1:2 grid); with random weights the share would be
+arbitrary. The pseudo point cloud back-projects every pixel of a synthetic road scene
+(ground plane + walls), like the real full-image clouds (~450k points).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from sgn.models import build_model, count_parameters, load_config  # noqa: E402
+
+STAGES = ["encoder", "flosp", "svpn", "sgm", "aggregate", "mssp", "head"]
+DEFAULT_MODELS = ["sgn_s_semantickitti", "sgn_l_semantickitti", "sgn_tiny"]
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _maxrss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def synthetic_inputs(cfg: dict, device: torch.device, seed: int = 0) -> dict:
+    """A batch of one at the config's real sizes: image, projections, full-image pseudo points."""
+    g = torch.Generator().manual_seed(seed)
+    data = cfg["data"]
+    H, W = data["image_size"]
+    T = len(data["frames"])
+    grid = data["grid_size"]
+    vs = float(data["voxel_size"])
+    origin = torch.tensor(data["origin"], dtype=torch.float64)
+    fgrid = [s // 2 for s in grid]
+    f, cx, cy, cam_h = 0.58 * W, W / 2.0, 0.5 * H, 1.73
+    # projections of the feature-voxel centroids (lidar x fwd, y left, z up -> camera)
+    ii, jj, kk = torch.meshgrid(*[torch.arange(n, dtype=torch.float64) for n in fgrid], indexing="ij")
+    p = torch.stack([ii, jj, kk], -1).reshape(-1, 3) * (2 * vs) + origin + vs
+    zc = p[:, 0]
+    u = torch.round(f * (-p[:, 1]) / zc.clamp_min(1e-6) + cx).long()
+    v = torch.round(f * (-p[:, 2]) / zc.clamp_min(1e-6) + cy).long()
+    fov = (u >= 0) & (u < W) & (v >= 0) & (v < H) & (zc > 0)
+    # pseudo points: every pixel back-projected on a ground plane / wall scene
+    vv, uu = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    wall = 12.0 + 40.0 * torch.rand(W, generator=g, dtype=torch.float64)
+    wall = torch.nn.functional.avg_pool1d(wall.view(1, 1, -1), 31, 1, 15, count_include_pad=False).view(-1)
+    ground = torch.where(vv > cy, f * cam_h / (vv - cy).clamp_min(1e-3), torch.full_like(vv, 1e9))
+    depth = torch.minimum(ground, wall.view(1, -1).expand(H, W)).clamp(max=79.0)
+    depth = depth * (1 + 0.01 * torch.randn(H, W, generator=g, dtype=torch.float64))
+    pts = torch.stack([depth, -(uu - cx) * depth / f, -(vv - cy) * depth / f], -1).reshape(-1, 3)
+    pts = pts[(pts[:, 0] >= 0)]
+    points = torch.cat([pts] * T).float()  # temporal variants merge T clouds
+    return {
+        "img": torch.randn(1, T, 3, H, W, generator=g).to(device),
+        "proj_uv": torch.stack([u, v], 1).view(1, 1, -1, 2).expand(1, T, -1, -1).contiguous().to(device),
+        "fov_mask": fov.view(1, 1, -1).expand(1, T, -1).contiguous().to(device),
+        "points": points.to(device),
+        "points_batch": torch.zeros(points.shape[0], dtype=torch.long, device=device),
+    }
+
+
+class StageTimer:
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.times: dict[str, float] = {}
+        self.mem: dict[str, int] = {}
+
+    def _sync(self):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    @contextmanager
+    def __call__(self, name: str):
+        self._sync()
+        if self.device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(self.device)
+        t = time.perf_counter()
+        yield
+        self._sync()
+        self.times[name] = self.times.get(name, 0.0) + time.perf_counter() - t
+        if self.device.type == "cuda":
+            self.mem[name] = torch.cuda.max_memory_allocated(self.device)
+
+
+def run_case(name: str, dense: bool, repeats: int, warmup: int, seed_ratio: float, device: str,
+             threads: int | None) -> dict:
+    if threads:
+        torch.set_num_threads(threads)
+    dev = torch.device(device)
+    torch.manual_seed(0)
+    cfg = load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
+    model = build_model(cfg, dense_sgm=dense).to(dev).eval()
+    batch = synthetic_inputs(cfg, dev)
+    with torch.no_grad():  # calibrate the seed share (see module docstring)
+        occ, _ = model.svpn(batch["points"], batch["points_batch"], 1)
+        k = max(1, int(round(seed_ratio * occ.numel())))
+        model.seed_threshold = float(torch.topk(occ.flatten(), k).values[-1]) - 1e-6
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
+        torch.cuda.reset_peak_memory_stats(dev)
+        base_mem = torch.cuda.memory_allocated(dev)
+    rss_before = _rss_bytes()
+    totals, stages, n_seeds = [], [], 0
+    with torch.no_grad():
+        for i in range(warmup + repeats):
+            timer = StageTimer(dev)
+            model.stage_timer = timer
+            t = time.perf_counter()
+            out = model(batch)
+            if dev.type == "cuda":
+                torch.cuda.synchronize(dev)
+            dt = time.perf_counter() - t
+            n_seeds = int(out["seed_coords"].shape[0])
+            del out
+            if i >= warmup:
+                totals.append(dt)
+                stages.append(timer.times)
+    res = {
+        "model": name, "sgm": "dense" if dense else "sparse", "device": str(dev),
+        "threads": torch.get_num_threads(), "repeats": repeats,
+        "params": count_parameters(model)["all"], "seeds": n_seeds,
+        "points": int(batch["points"].shape[0]), "image": list(batch["img"].shape[-2:]),
+        "grid": cfg["data"]["grid_size"],
+        "latency_s": statistics.median(totals),
+        "stages_s": {s: statistics.median(st.get(s, 0.0) for st in stages) for s in STAGES},
+    }
+    if dev.type == "cuda":
+        res["peak_mem_bytes"] = torch.cuda.max_memory_allocated(dev) - base_mem
+    else:
+        res["peak_mem_bytes"] = max(0, _maxrss_bytes() - rss_before)
+    return res
+
+
+def fmt_table(results: list[dict]) -> str:
+    head = ["model", "SGM", "seeds", "total s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
+    rows = [head]
+    for r in results:
+        rows.append([r["model"], r["sgm"], str(r["seeds"]), f"{r['latency_s']:.3f}"]
+                    + [f"{r['stages_s'][s]:.3f}" for s in STAGES] + [f"{r['peak_mem_bytes'] / 2**20:.0f}"])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", nargs="+", default=None, help=f"config names (default: {' '.join(DEFAULT_MODELS)})")
+    ap.add_argument("--quick", action="store_true", help="sgn_tiny only, 1 repeat, no warmup (seconds)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--seed-ratio", type=float, default=0.10)
+    ap.add_argument("--no-dense", action="store_true", help="skip the dense-SGM baseline")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--json", default=os.path.join(ROOT, "benchmarks", "results", "bench_model.json"))
+    ap.add_argument("--_case", nargs=2, metavar=("MODEL", "SGM"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args._case:
+        r = run_case(args._case[0], args._case[1] == "dense", args.repeats, args.warmup, args.seed_ratio,
+                     args.device, args.threads)
+        print("RESULT " + json.dumps(r))
+        return 0
+    if args.quick:
+        models, repeats, warmup = args.models or ["sgn_tiny"], 1, 0
+    else:
+        models, repeats, warmup = args.models or DEFAULT_MODELS, args.repeats, args.warmup
+    results = []
+    for name in models:
+        for sgm in (["sparse"] if args.no_dense else ["sparse", "dense"]):
+            cmd = [sys.executable, os.path.abspath(__file__), "--_case", name, sgm, "--repeats", str(repeats),
+                   "--warmup", str(warmup), "--seed-ratio", str(args.seed_ratio), "--device", args.device]
+            if args.threads:
+                cmd += ["--threads", str(args.threads)]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+            if proc.returncode != 0 or not line:
+                print(f"{name} ({sgm}) failed:\n{proc.stderr[-2000:]}", file=sys.stderr)
+                return 1
+            results.append(json.loads(line[0][len("RESULT "):]))
+            print(f"  {name} ({sgm}): {results[-1]['latency_s']:.3f} s", file=sys.stderr)
+    from sgn.sparse import backend_info
+
+    report = {"results": results, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                                              "torch": torch.__version__, "sparse": backend_info()},
+              "quick": args.quick, "seed_ratio": args.seed_ratio}
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, "w") as f:
+        json.dump(report, f, indent=2)
+    print(fmt_table(results))
+    print(f"\nwritten {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
