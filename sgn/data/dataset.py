@@ -117,6 +117,7 @@ class SSCDataset(torch.utils.data.Dataset):
         self._centroids = voxel_centroids(self.feature_grid, 2 * self.voxel_size, self.origin)
 
         self.samples: list[tuple[str, str]] = []
+        self._proj_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._seq_info: dict[str, dict[str, Any]] = {}
         missing = []
         for seq in sequences:
@@ -222,7 +223,12 @@ class SSCDataset(torch.utils.data.Dataset):
             else:
                 E = temporal_extrinsic(info["Tr"], poses[cur], poses[g])
                 rel = relative_pose(poses[cur], poses[g])
-            uv, mask = project_points(self._centroids, E, proj, self.image_size)
+            if g == cur:  # the current frame's projection depends on the sequence only
+                if seq not in self._proj_cache:
+                    self._proj_cache[seq] = project_points(self._centroids, E, proj, self.image_size)
+                uv, mask = self._proj_cache[seq]
+            else:
+                uv, mask = project_points(self._centroids, E, proj, self.image_size)
             uvs.append(uv)
             masks.append(mask)
             pts = self.load_points(seq, g)[:, :3].astype(np.float64)

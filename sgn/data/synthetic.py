@@ -540,9 +540,13 @@ def _centroids64(grid_size: tuple, voxel_size: float, origin: tuple) -> np.ndarr
 
 
 def camera_visibility(
-    scene: Scene, g: int, traj: dict[int, np.ndarray], f: int, calib: dict[str, np.ndarray], cfg: SyntheticConfig
+    scene: Scene, g: int, traj: dict[int, np.ndarray], f: int, calib: dict[str, np.ndarray], cfg: SyntheticConfig,
+    candidates: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Voxels of keyframe ``f``'s grid that the left camera of frame ``g`` sees (not behind a surface)."""
+    """Voxels of keyframe ``f``'s grid that the left camera of frame ``g`` sees (not behind a surface).
+
+    ``candidates`` (bool grid) limits the test to those voxels; the others come back False.
+    """
     scale = 0.5
     K = calib["P2"][:, :3].copy()
     K[:2] *= scale
@@ -554,6 +558,8 @@ def camera_visibility(
     lo, hi = scene.at(g)
     _, depth, _ = render_view(lo, hi, scene, K, cam_to_world, hw)
     c = _centroids64(tuple(cfg.grid_size), float(cfg.voxel_size), tuple(cfg.origin))
+    sel = np.flatnonzero(candidates.reshape(-1)) if candidates is not None else np.arange(len(c))
+    c = c[sel]
     world_to_cam = np.linalg.inv(cam_to_world) @ traj[f]  # keyframe lidar -> camera g
     q = c @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
     z = q[:, 2]
@@ -561,8 +567,8 @@ def camera_visibility(
         u = np.floor(K[0, 0] * q[:, 0] / z + K[0, 2] + 0.5).astype(np.int64)
         v = np.floor(K[1, 1] * q[:, 1] / z + K[1, 2] + 0.5).astype(np.int64)
     ok = (z > 0.1) & (u >= 0) & (u < hw[1]) & (v >= 0) & (v < hw[0])
-    seen = np.zeros(len(c), dtype=bool)
-    seen[ok] = z[ok] <= depth[v[ok], u[ok]] + 0.87 * cfg.voxel_size
+    seen = np.zeros(int(np.prod(cfg.grid_size)), dtype=bool)
+    seen[sel[ok]] = z[ok] <= depth[v[ok], u[ok]] + 0.87 * cfg.voxel_size
     return seen.reshape(tuple(cfg.grid_size))
 
 
@@ -581,17 +587,16 @@ def keyframe_voxels(
     observed_any = np.zeros_like(occupied)
     inv_f = np.linalg.inv(traj[f])
     occluded = hit_cur = None
-    for k in cfg.lidar_offsets:
-        g = f + k
-        if g not in traj:
-            continue
-        sensor = (inv_f @ traj[g])[:3, 3]
+    offsets = [k for k in cfg.lidar_offsets if f + k in traj]
+    for k in offsets:
+        sensor = (inv_f @ traj[f + k])[:3, 3]
         observed, hit = lidar_sweep(occupied, sensor, cfg)
         observed_any |= observed
-        if calib is not None:
-            observed_any |= camera_visibility(scene, g, traj, f, calib, cfg)
         if k == 0:
             occluded, hit_cur = ~observed, hit
+    if calib is not None:
+        for k in offsets:
+            observed_any |= camera_visibility(scene, f + k, traj, f, calib, cfg, candidates=~observed_any)
     return {"label": raw, "invalid": ~observed_any, "occluded": occluded, "bin": hit_cur}
 
 
