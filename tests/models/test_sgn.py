@@ -199,3 +199,14 @@ def test_any_image_size_works(model, tiny_cfg, hw):
 def test_count_parameters_of_tiny_is_consistent(model):
     c = count_parameters(model)
     assert c["all"] >= c["used"] >= c["trainable"] > 0
+
+
+def test_dense_sgm_baseline_runs_and_trains(tiny_cfg):
+    torch.manual_seed(0)
+    model = build_model(tiny_cfg, dense_sgm=True)
+    batch = make_batch(tiny_cfg, B=2, seed=6)
+    out = model(batch)
+    losses = model.loss(out, batch)
+    assert all(torch.isfinite(v) for v in losses.values())
+    sum(losses.values()).backward()
+    assert model.sgb.fc_out.weight.grad is not None
