@@ -595,8 +595,21 @@ def keyframe_voxels(
         if k == 0:
             occluded, hit_cur = ~observed, hit
     if calib is not None:
+        # large grids: test the cameras on 2x2x2 blocks (8x fewer voxels), then refine
+        factor = 2 if np.prod(cfg.grid_size) > 2**19 else 1
+        cand = ~observed_any
+        if factor > 1:
+            X, Y, Z = cfg.grid_size
+            ccfg = replace(cfg, grid_size=(X // 2, Y // 2, Z // 2), voxel_size=2 * cfg.voxel_size)
+            cand_c = cand.reshape(X // 2, 2, Y // 2, 2, Z // 2, 2).any((1, 3, 5))
+        else:
+            ccfg, cand_c = cfg, cand
+        seen = np.zeros(ccfg.grid_size, dtype=bool)
         for k in offsets:
-            observed_any |= camera_visibility(scene, f + k, traj, f, calib, cfg, candidates=~observed_any)
+            seen |= camera_visibility(scene, f + k, traj, f, calib, ccfg, candidates=cand_c & ~seen)
+        if factor > 1:
+            seen = seen.repeat(2, 0).repeat(2, 1).repeat(2, 2)
+        observed_any |= seen & cand
     return {"label": raw, "invalid": ~observed_any, "occluded": occluded, "bin": hit_cur}
 
 
