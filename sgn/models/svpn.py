@@ -156,11 +156,18 @@ class UNet2D(nn.Module):
 
 
 class SegHead3D(nn.Module):
-    """3D segmentation head with guidance output (SPEC §6.6); names follow the reference."""
+    """3D segmentation head with guidance output (SPEC §6.6); names follow the reference.
+
+    The reference convolves the volume in (z, x, y) axis order and its kernels are stored so.
+    We run the same convolutions in (x, y, z) order with the kernels permuted on the fly
+    (identical result): PyTorch's CPU conv picks its slow native path for a batch of one
+    whose leading dims are small (8 channels x 16 slices), and 20x faster oneDNN otherwise.
+    """
 
     def __init__(self, channels: int = 8, guidance_channels: int = 8, dilations: Sequence[int] = (1, 2, 3)):
         super().__init__()
         c = channels
+        self.dilations = tuple(dilations)
         self.conv0 = nn.Conv3d(1, c, 3, padding=1)
         self.conv1 = nn.ModuleList(nn.Conv3d(c, c, 3, padding=d, dilation=d, bias=False) for d in dilations)
         self.bn1 = nn.ModuleList(nn.BatchNorm3d(c) for _ in dilations)
@@ -170,16 +177,23 @@ class SegHead3D(nn.Module):
                                             nn.BatchNorm3d(guidance_channels), nn.ReLU())
         self.conv_classes = nn.Conv3d(c, 1, 3, padding=1)
 
+    @staticmethod
+    def _conv_xyz(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+        """``conv`` (kernel axes z, x, y) applied to x in (x, y, z) layout."""
+        w = conv.weight.permute(0, 1, 3, 4, 2)
+        return F.conv3d(x, w, conv.bias, 1, conv.padding, conv.dilation)
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x [B, Zf, Xf, Yf] -> (occupancy logits [B, Xf, Yf, Zf], guidance [B, 8, Xf, Yf, Zf])."""
-        x = F.relu(self.conv0(x.unsqueeze(1)))
+        x = F.relu(self._conv_xyz(self.conv0, x.permute(0, 2, 3, 1).unsqueeze(1)))
         y = None
         for c1, b1, c2, b2 in zip(self.conv1, self.bn1, self.conv2, self.bn2):
-            t = b2(c2(F.relu(b1(c1(x)))))
+            t = b2(self._conv_xyz(c2, F.relu(b1(self._conv_xyz(c1, x)))))
             y = t if y is None else y + t
         x = F.relu(x + y)
-        guidance = self.guidance_layer(x).permute(0, 1, 3, 4, 2)
-        occ = self.conv_classes(x)[:, 0].permute(0, 2, 3, 1)
+        g = self.guidance_layer
+        guidance = g[2](g[1](self._conv_xyz(g[0], x)))
+        occ = self._conv_xyz(self.conv_classes, x)[:, 0]
         return occ, guidance
 
 

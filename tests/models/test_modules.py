@@ -270,3 +270,21 @@ def test_svpn_shapes_and_empty_input(B):
     occ0, _ = m(torch.zeros(0, 3), torch.zeros(0, dtype=torch.long), B)
     occ1, _ = m(torch.zeros(0, 3), torch.zeros(0, dtype=torch.long), B)
     assert torch.equal(occ0, occ1)
+
+
+def test_seg_head_equals_reference_zxy_convolution_order():
+    """Our (x, y, z)-layout run equals the reference's nn.Conv3d stack on the (z, x, y) volume."""
+    torch.manual_seed(0)
+    m = SegHead3D().eval()
+    for bn in list(m.bn1) + list(m.bn2) + [m.guidance_layer[1]]:
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.5, 2.0)
+    x = torch.randn(2, 6, 10, 12)  # [B, Z, X, Y]
+    v = torch.relu(m.conv0(x.unsqueeze(1)))
+    y = sum(b2(c2(torch.relu(b1(c1(v))))) for c1, b1, c2, b2 in zip(m.conv1, m.bn1, m.conv2, m.bn2))
+    v = torch.relu(v + y)
+    ref_guid = m.guidance_layer(v).permute(0, 1, 3, 4, 2)
+    ref_occ = m.conv_classes(v)[:, 0].permute(0, 2, 3, 1)
+    occ, guid = m(x)
+    torch.testing.assert_close(occ, ref_occ, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(guid, ref_guid, rtol=1e-4, atol=1e-5)
