@@ -119,3 +119,30 @@ def test_synthetic_generator_is_deterministic(tmp_path):
     assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
     assert _digest(tmp_path / "a") != _digest(tmp_path / "c")
     assert a == synthetic_data_config(tmp_path / "a", "tiny")
+
+
+def test_poses_and_temporal_extrinsics_agree_with_the_rendered_past_frames(synthetic_temporal):
+    """Points of frame 15, projected into the camera of frame 3 with E_t, land where frame 3's depth map agrees."""
+    from sgn.data import io
+    from sgn.data.projection import lidar_poses_from_camera, project_points, temporal_extrinsic
+
+    root, cfg = synthetic_temporal
+    seq = root / "dataset" / "sequences" / "00"
+    calib = io.read_calib(seq / "calib.txt")
+    poses = lidar_poses_from_camera(io.read_poses(seq / "poses.txt"), calib["Tr"])
+    depth_dir = root / "dataset" / "sequences_msnet3d_depth" / "sequences" / "00"
+    pts = io.read_points(root / "dataset" / "sequences_msnet3d_lidar" / "sequences" / "00" / "000015.bin")[:, :3]
+    pts = pts[(np.linalg.norm(pts, axis=1) < 40) & (pts[:, 2] > -1.2)]  # above the ground: depth is robust
+    past = io.read_depth(depth_dir / "000003.npy")
+
+    def median_depth_error(E):
+        uv, mask = project_points(pts, E, calib["P2"], past.shape)
+        z = (pts.astype(np.float64) @ E[:3, :3].T + E[:3, 3])[:, 2]
+        assert mask.sum() > 1000
+        return np.median(np.abs(past[uv[mask, 1], uv[mask, 0]] - z[mask]) / z[mask])
+
+    good = median_depth_error(temporal_extrinsic(calib["Tr"], poses[15], poses[3]))
+    assert good < 0.04, good  # static surfaces agree up to the depth noise (occlusions and moving cars do not)
+    # the identity, or the pose of another frame, fails clearly
+    assert median_depth_error(calib["Tr"]) > 3 * good
+    assert median_depth_error(temporal_extrinsic(calib["Tr"], poses[15], poses[6])) > 3 * good
