@@ -653,9 +653,19 @@ def make_synthetic_dataset(
     for seq in sequences:
         stats[str(seq)] = generate_sequence(out, str(seq), frames, seed, cfg, progress=progress)
     data_cfg = synthetic_data_config(out, cfg)
-    meta = {"generator": "sgn.data.synthetic", "seed": int(seed), "frames": int(frames),
-            "sequences": [str(s) for s in sequences], "params": _plain(asdict(cfg)), "data": data_cfg}
-    io.write_text_atomic(Path(out) / "synthetic.yaml", yaml.safe_dump(meta, sort_keys=False))
+    params = _plain(asdict(cfg))
+    seqs = {str(s): int(frames) for s in sequences}
+    meta_path = Path(out) / "synthetic.yaml"
+    if meta_path.is_file():  # another call wrote other sequences with the same geometry: keep them listed
+        try:
+            old = yaml.safe_load(meta_path.read_text()) or {}
+        except yaml.YAMLError:
+            old = {}
+        if old.get("params") == params and isinstance(old.get("sequences"), dict):
+            seqs = {**{str(k): v for k, v in old["sequences"].items()}, **seqs}
+    meta = {"generator": "sgn.data.synthetic", "seed": int(seed), "sequences": dict(sorted(seqs.items())),
+            "params": params, "data": data_cfg}
+    io.write_text_atomic(meta_path, yaml.safe_dump(meta, sort_keys=False))
     log.debug("synthetic timings: %s", stats)
     return data_cfg
 

@@ -146,3 +146,37 @@ def test_poses_and_temporal_extrinsics_agree_with_the_rendered_past_frames(synth
     # the identity, or the pose of another frame, fails clearly
     assert median_depth_error(calib["Tr"]) > 3 * good
     assert median_depth_error(temporal_extrinsic(calib["Tr"], poses[15], poses[6])) > 3 * good
+
+
+def test_synthetic_voxels_hold_raw_ids_and_an_invalid_mask_of_unseen_voxels(synthetic_small):
+    from sgn.data import io
+    from sgn.data.classes import SEMANTIC_KITTI
+
+    root, cfg = synthetic_small
+    grid = tuple(cfg["grid_size"])
+    vox = root / "dataset" / "sequences" / "00" / "voxels"
+    raw = io.read_voxel_label(vox / "000005.label", grid)
+    invalid = io.read_voxel_bits(vox / "000005.invalid", grid)
+    occluded = io.read_voxel_bits(vox / "000005.occluded", grid)
+    scan = io.read_voxel_bits(vox / "000005.bin", grid)
+    ids = set(np.unique(raw).tolist())
+    assert {0, 40, 48, 50, 72} <= ids and ids & {10, 252}  # raw ids: road, sidewalk, building, terrain, cars
+    assert ids <= set(SEMANTIC_KITTI.learning_map)
+    occ = raw > 0
+    # voxels two layers deep inside solid objects cannot be seen
+    deep = occ.copy()
+    for _ in range(2):
+        prev = deep.copy()
+        for ax in range(3):
+            for sh in (-1, 1):
+                deep &= np.roll(prev, sh, axis=ax)
+    deep[:, :, :2] = deep[[0, -1]] = deep[:, [0, -1]] = False
+    assert deep.sum() > 100 and invalid[deep].mean() > 0.99
+    # the road just ahead of the car is seen; the lidar input hits occupied voxels only
+    ahead = (slice(3, 20), slice(grid[1] // 2 - 2, grid[1] // 2 + 2), 0)
+    assert (raw[ahead] == 40).mean() > 0.9 and invalid[ahead].mean() < 0.1
+    assert scan.sum() > 100 and occ[scan].all()
+    assert not (invalid & ~occluded).any()  # what nobody saw, the current sweep did not see either
+    # preprocessed labels = learning map of the raw ids with invalid voxels ignored
+    y = np.load(root / "dataset" / "labels" / "00" / "000005_1_1.npy")
+    np.testing.assert_array_equal(y == 255, invalid | (SEMANTIC_KITTI.learning_lut()[raw] == 255))
