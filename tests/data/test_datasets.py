@@ -180,3 +180,40 @@ def test_synthetic_voxels_hold_raw_ids_and_an_invalid_mask_of_unseen_voxels(synt
     # preprocessed labels = learning map of the raw ids with invalid voxels ignored
     y = np.load(root / "dataset" / "labels" / "00" / "000005_1_1.npy")
     np.testing.assert_array_equal(y == 255, invalid | (SEMANTIC_KITTI.learning_lut()[raw] == 255))
+
+
+def _fake_sample(n_points, with_targets=True, frame="000000"):
+    s = {
+        "img": torch.zeros(2, 3, 4, 8),
+        "proj_uv": torch.zeros(2, 6, 2, dtype=torch.int64),
+        "fov_mask": torch.zeros(2, 6, dtype=torch.bool),
+        "points": torch.randn(n_points, 3),
+        "meta": {"sequence": "00", "frame_id": frame, "dataset": "semantickitti"},
+    }
+    if with_targets:
+        s["target_1_1"] = torch.zeros(4, 2, 2, dtype=torch.int64)
+        s["target_1_2"] = torch.zeros(2, 1, 1, dtype=torch.int64)
+    return s
+
+
+def test_collate_handles_empty_point_clouds_and_missing_targets():
+    batch = collate([_fake_sample(0), _fake_sample(3, frame="000005"), _fake_sample(0)])
+    assert batch["points"].shape == (3, 3) and batch["points_batch"].tolist() == [1, 1, 1]
+    assert batch["img"].shape == (3, 2, 3, 4, 8) and batch["target_1_1"].shape == (3, 4, 2, 2)
+    mixed = collate([_fake_sample(2), _fake_sample(2, with_targets=False)])
+    assert "target_1_1" not in mixed and "target_1_2" not in mixed
+    with pytest.raises(ValueError, match="empty list"):
+        collate([])
+
+
+def test_build_dataset_rejects_bad_configs(tmp_path):
+    with pytest.raises(ValueError, match="needs 'dataset' and 'root'"):
+        build_dataset({"dataset": "semantickitti"}, "train")
+    with pytest.raises(ValueError, match="data.dataset = 'nuscenes'"):
+        build_dataset({"dataset": "nuscenes", "root": str(tmp_path)}, "train")
+    with pytest.raises(ValueError, match="unknown split 'trainval'"):
+        build_dataset({"dataset": "semantickitti", "root": str(tmp_path)}, "trainval")
+    with pytest.raises(ValueError, match="must start with the current frame 0"):
+        build_dataset({"dataset": "semantickitti", "root": str(tmp_path), "frames": [-3, 0]}, "train")
+    with pytest.raises(FileNotFoundError, match="no semantickitti samples for split 'val'"):
+        build_dataset({"dataset": "semantickitti", "root": str(tmp_path)}, "val")
