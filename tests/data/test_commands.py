@@ -61,8 +61,12 @@ def test_prepare_labels_reports_user_errors_in_one_line(tiny_root, capsys):
     raw = io.read_voxel_label(label, (64, 64, 8))
     raw[0, 0, 0] = 777
     io.write_voxel_label(label, raw)
-    assert main(["prepare-labels", "--root", str(tiny_root), "--grid-size", "64", "64", "8", "--force", "--strict"]) == 1
-    assert "unknown raw label id(s) [777]" in capsys.readouterr().err
+    args = ["prepare-labels", "--root", str(tiny_root), "--grid-size", "64", "64", "8", "--force"]
+    assert main(args) == 1
+    assert "000000.label: unknown raw label id(s) [777]" in capsys.readouterr().err
+    assert main(args + ["--no-strict"]) == 0  # SPEC §1.3: unknown ids become 255
+    y = np.load(tiny_root / "dataset" / "labels" / "00" / "000000_1_1.npy")
+    assert y[0, 0, 0] == 255
 
 
 def test_depth_convert_and_sgbm(tiny_root):

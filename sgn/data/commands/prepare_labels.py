@@ -19,7 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequences", nargs="+", default=None, help="only these sequences (default: all found)")
     parser.add_argument("--grid-size", nargs=3, type=int, default=[256, 256, 32], metavar=("X", "Y", "Z"))
     parser.add_argument("--labels-dir", default=None, help="output folder (default: dataset/labels, or preprocess/labels)")
-    parser.add_argument("--strict", action="store_true", help="fail on raw label ids the learning map does not know")
+    parser.add_argument("--strict", action=argparse.BooleanOptionalAction, default=True,
+                        help="fail on raw label ids the learning map does not know (default); "
+                             "--no-strict maps them to 255 as SPEC §1.3 does")
     parser.add_argument("--force", action="store_true", help="rewrite files that exist")
 
 
