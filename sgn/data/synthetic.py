@@ -12,7 +12,9 @@ keyframe the boxes are voxelised in that frame's lidar grid (raw SemanticKITTI i
 trajectory (the ``.invalid`` mask is what none of them saw, ``.occluded`` what the
 current one did not see, ``.bin`` what it hit), and the preprocessed labels follow.
 
-World frame = lidar frame of frame 0 (x forward, y left, z up); the ground is at
+World frame = the street's frame (x along the road, y left, z up), with the lidar of
+frame 0 at its origin; the heading oscillates around the road direction, and
+``poses.txt`` holds the poses relative to frame 0 as in KITTI. The ground is at
 ``z = -1.7``.
 """
 
@@ -120,12 +122,16 @@ def make_calib(cfg: SyntheticConfig) -> dict[str, np.ndarray]:
 
 # --------------------------------------------------------------------------- trajectory
 def make_trajectory(num_frames: int, speed: float, rng: np.random.Generator, pad: int = 40) -> dict[int, np.ndarray]:
-    """Lidar poses (lidar f -> world) for frames ``-pad .. num_frames + pad``; frame 0 = identity."""
-    amp = np.deg2rad(rng.uniform(1.0, 3.0))
+    """Lidar poses (lidar f -> world) for frames ``-pad .. num_frames + pad``.
+
+    Frame 0 is at the origin; the heading oscillates around the road direction (x) by
+    at most 2 degrees, so the car stays in its lane (lateral drift below 0.8 m).
+    """
+    amp = np.deg2rad(rng.uniform(0.7, 2.0))
     period = rng.uniform(60, 140)
     phase = rng.uniform(0, 2 * np.pi)
     frames = np.arange(-pad, num_frames + pad + 1)
-    yaw = amp * (np.sin(2 * np.pi * frames / period + phase) - np.sin(phase))
+    yaw = amp * np.sin(2 * np.pi * frames / period + phase)
     step = np.stack([np.cos(yaw), np.sin(yaw)], 1) * speed
     pos = np.cumsum(step, 0)
     pos -= pos[pad]  # frame 0 at the origin
@@ -499,7 +505,7 @@ def generate_sequence(
     Tr = calib["Tr"]
     traj = make_trajectory(num_frames, cfg.speed, rng)
     scene = make_scene(-40.0, cfg.speed * num_frames + 90.0, rng)
-    lidar = np.stack([traj[f] for f in range(num_frames)])
+    lidar = np.stack([np.linalg.inv(traj[0]) @ traj[f] for f in range(num_frames)])  # relative to frame 0
     io.write_calib(sdir / "calib.txt", calib)
     io.write_poses(sdir / "poses.txt", camera_poses_from_lidar(lidar, Tr))
 
