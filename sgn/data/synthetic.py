@@ -174,7 +174,7 @@ class _Builder:
         return Scene(np.stack(lo), np.stack(hi), np.array(raw, np.int64), np.stack(col), np.array(freq), np.stack(vel))
 
 
-def make_scene(x_min: float, x_max: float, rng: np.random.Generator) -> Scene:
+def make_scene(x_min: float, x_max: float, rng: np.random.Generator, speed: float = 1.0) -> Scene:
     """A straight street along world x between ``x_min`` and ``x_max``."""
     b = _Builder(rng)
     g = GROUND_Z
@@ -284,7 +284,8 @@ def make_scene(x_min: float, x_max: float, rng: np.random.Generator) -> Scene:
     lane_l = road_r + 5.25
     for _ in range(int((x_max - x_min) / 35) + 1):
         car(rng.uniform(x_min, x_max + 40), lane_l, vel=(-rng.uniform(0.6, 1.4), 0, 0), raw=RAW["moving-car"])
-    car(rng.uniform(15, 35), 0.0, vel=(rng.uniform(0.9, 1.1), 0, 0), raw=RAW["moving-car"])
+    # a car ahead in the ego lane at about the ego speed (it neither falls back onto the camera nor escapes)
+    car(rng.uniform(15, 35), 0.0, vel=(speed * rng.uniform(0.98, 1.02), 0, 0), raw=RAW["moving-car"])
     return b.scene()
 
 
@@ -504,7 +505,7 @@ def generate_sequence(
     calib = make_calib(cfg)
     Tr = calib["Tr"]
     traj = make_trajectory(num_frames, cfg.speed, rng)
-    scene = make_scene(-40.0, cfg.speed * num_frames + 90.0, rng)
+    scene = make_scene(-40.0, cfg.speed * num_frames + 90.0, rng, cfg.speed)
     lidar = np.stack([np.linalg.inv(traj[0]) @ traj[f] for f in range(num_frames)])  # relative to frame 0
     io.write_calib(sdir / "calib.txt", calib)
     io.write_poses(sdir / "poses.txt", camera_poses_from_lidar(lidar, Tr))
