@@ -206,38 +206,46 @@ class SSCDataset(torch.utils.data.Dataset):
         available = set(info["poses"]) if self._has_pose_rule() else None
         return resolve_frames(int(frame_id), self.frames, info["num_frames"], available)
 
+    def _load_frame(
+        self, seq: str, cur: int, g: int, proj: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Image ``[3, H, W]``, pixels ``[Nf, 2]``, FOV mask ``[Nf]`` and points ``[P, 3]`` of frame ``g``
+        seen from the current frame ``cur``."""
+        info = self._seq_info[seq]
+        img = normalize_image(self.load_image(seq, g))
+        pts = self.load_points(seq, g)[:, :3].astype(np.float64)
+        if g == cur:  # the current frame's projection depends on the sequence only
+            if seq not in self._proj_cache:
+                self._proj_cache[seq] = project_points(self._centroids, info["Tr"], proj, self.image_size)
+            uv, mask = self._proj_cache[seq]
+        else:
+            poses = info["poses"]
+            uv, mask = project_points(self._centroids, temporal_extrinsic(info["Tr"], poses[cur], poses[g]), proj,
+                                      self.image_size)
+            rel = relative_pose(poses[cur], poses[g])
+            pts = pts @ rel[:3, :3].T + rel[:3, 3]  # merged in float64, then cast (SPEC §4.1)
+        pts = pts.astype(np.float32)
+        if self.crop_points:
+            pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+        return img, uv, mask, pts
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         seq, frame_id = self.samples[index]
         info = self._seq_info[seq]
         cur = int(frame_id)
         frames = self.sample_frames(seq, frame_id)
-        poses = info["poses"]
         proj = info["P2"] if self.full_projection else info["K"]
 
         imgs, uvs, masks, clouds = [], [], [], []
         lo, hi = self.volume
+        loaded: dict[int, tuple] = {}  # a frame that the boundary rule repeats is read once
         for g in frames:
-            imgs.append(normalize_image(self.load_image(seq, g)))
-            if g == cur:
-                E, rel = info["Tr"], None
-            else:
-                E = temporal_extrinsic(info["Tr"], poses[cur], poses[g])
-                rel = relative_pose(poses[cur], poses[g])
-            if g == cur:  # the current frame's projection depends on the sequence only
-                if seq not in self._proj_cache:
-                    self._proj_cache[seq] = project_points(self._centroids, E, proj, self.image_size)
-                uv, mask = self._proj_cache[seq]
-            else:
-                uv, mask = project_points(self._centroids, E, proj, self.image_size)
+            if g not in loaded:
+                loaded[g] = self._load_frame(seq, cur, g, proj, lo, hi)
+            img, uv, mask, pts = loaded[g]
+            imgs.append(img)
             uvs.append(uv)
             masks.append(mask)
-            pts = self.load_points(seq, g)[:, :3].astype(np.float64)
-            if rel is not None:
-                pts = pts @ rel[:3, :3].T + rel[:3, 3]
-            pts = pts.astype(np.float32)
-            if self.crop_points:
-                keep = np.all((pts >= lo) & (pts <= hi), axis=1)
-                pts = pts[keep]
             clouds.append(pts)
 
         sample: dict[str, Any] = {
