@@ -26,6 +26,13 @@ CLASS_WEIGHTS = {
 }
 
 
+def _update_checked(defaults: dict, given: Mapping[str, Any] | None, where: str) -> None:
+    unknown = set(given or {}) - set(defaults)
+    if unknown:
+        raise ValueError(f"unknown {where} keys {sorted(unknown)}; expected some of {sorted(defaults)}")
+    defaults.update(given or {})
+
+
 class SGN(nn.Module):
     """Sparse Guidance Network. ``forward(batch) -> dict``, ``loss(out, batch) -> dict``.
 
@@ -51,15 +58,17 @@ class SGN(nn.Module):
         self.min_seeds = int(min_seeds)
         self.check_inputs = check_inputs
         self.stage_timer = None  # optional callable name -> context manager (benchmarks)
+        if C % 4:
+            raise ValueError(f"embed_dims must be divisible by 4 (MSSP works at C/2, its ASPP at C/4), got {C}")
         bb = dict(depth=50, width=64, out_indices=(3,), frozen_stages=1, pretrained=None)
-        bb.update(backbone or {})
+        _update_checked(bb, backbone, "model.backbone")
         self.image_encoder = ImageEncoder(bb["depth"], bb["width"], bb["out_indices"], C, bb["frozen_stages"],
                                           True, bb["pretrained"])
         self.flosp = FLoSP(self.image_encoder.stride)
         self.bottleneck = nn.Conv3d(C, C, 3, padding=1)
         self.geometry_head = GeometryHead(C, geo_head_depth)
         sv = dict(point_channels=16, sfe_blocks=2, guidance_channels=8, scales=(2, 4, 6, 8))
-        sv.update(svpn or {})
+        _update_checked(sv, svpn, "model.svpn")
         self.svpn = SVPN(self.grid_size, voxel_size, origin, sv["point_channels"], sv["sfe_blocks"],
                          sv["guidance_channels"], sv["scales"])
         self.dense_sgm = dense_sgm

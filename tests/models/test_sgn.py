@@ -41,6 +41,12 @@ def test_build_model_rejects_unknown_keys(tiny_cfg):
         build_model(cfg)
     with pytest.raises(FileNotFoundError):
         build_model("configs/does_not_exist.yaml")
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg["model"]["backbone"]["pretrainde"] = "x.pth"
+    with pytest.raises(ValueError, match="pretrainde"):
+        build_model(cfg)
+    with pytest.raises(ValueError, match="divisible by 4"):
+        build_model(tiny_cfg, embed_dims=18)
 
 
 @pytest.mark.parametrize("B", [1, 2])
