@@ -25,7 +25,7 @@ import torch
 from sgn.data import io
 from sgn.data.classes import ClassTable, get_class_table
 from sgn.data.labels import downsample_labels, labels_from_voxel_files
-from sgn.data.projection import project_points, relative_pose, resolve_frames, temporal_extrinsic, voxel_centroids
+from sgn.data.projection import affine, project_points, relative_pose, resolve_frames, temporal_extrinsic, voxel_centroids
 
 log = logging.getLogger(__name__)
 
@@ -223,10 +223,11 @@ class SSCDataset(torch.utils.data.Dataset):
             uv, mask = project_points(self._centroids, temporal_extrinsic(info["Tr"], poses[cur], poses[g]), proj,
                                       self.image_size)
             rel = relative_pose(poses[cur], poses[g])
-            pts = pts @ rel[:3, :3].T + rel[:3, 3]  # merged in float64, then cast (SPEC §4.1)
+            pts = affine(pts, rel[:3, :3], rel[:3, 3])  # merged in float64, then cast (SPEC §4.1)
         pts = pts.astype(np.float32)
         if self.crop_points:
-            pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+            x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+            pts = pts[(x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])]
         return img, uv, mask, pts
 
     def __getitem__(self, index: int) -> dict[str, Any]:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sgn.data.projection import affine
+
 # baseline x focal (m·px) per SemanticKITTI sequence (SPEC §6.1 step 2)
 KITTI360_BF = 331.5325566
 
@@ -62,7 +64,7 @@ def depth_to_points(
     cam = np.stack([xc.ravel(), yc.ravel(), d.ravel()], 1)
     Tr = np.asarray(Tr, dtype=np.float64)
     R, t = Tr[:3, :3], Tr[:3, 3]
-    p = (cam - t) @ R  # R^T (x - t) for every row
+    p = affine(cam - t, R.T)  # R^T (x - t) for every row
     keep = (p[:, 0] >= 0) & (p[:, 2] < max_z)
     p = p[keep]
     out = np.ones((len(p), 4), dtype=np.float32)

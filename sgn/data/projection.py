@@ -10,6 +10,21 @@ from typing import Sequence
 import numpy as np
 
 
+def affine(points: np.ndarray, M: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """``points @ M.T + t`` for ``points [..., 3]``, ``M [k, 3]`` -> ``[..., k]`` float64.
+
+    Written out per output column: numpy's BLAS matmul with an inner size of 3 runs
+    multi-threaded and stalls badly when the CPUs are shared (data-loader workers).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    M = np.asarray(M, dtype=np.float64)
+    out = np.empty(p.shape[:-1] + (M.shape[0],), dtype=np.float64)
+    for k in range(M.shape[0]):
+        col = p[..., 0] * M[k, 0] + p[..., 1] * M[k, 1] + p[..., 2] * M[k, 2]
+        out[..., k] = col if t is None else col + t[k]
+    return out
+
+
 def voxel_centroids(grid_size: Sequence[int], voxel_size: float, origin: Sequence[float]) -> np.ndarray:
     """Centroids of every voxel, C-order (x, y, z) -> ``[X*Y*Z, 3]`` float32.
 
@@ -43,13 +58,13 @@ def project_points(
     """
     pts = np.asarray(points)
     E = np.asarray(extrinsic, dtype=np.float64)
-    q = pts.astype(np.float64) @ E[:3, :3].T + E[:3, 3]  # [N, 3], float64
+    q = affine(pts, E[:3, :3], E[:3, 3])  # [N, 3], float64
     P = np.asarray(projection)
     if P.shape == (3, 3):
-        img = q @ P.astype(np.float32).astype(np.float64).T
+        img = affine(q, P.astype(np.float32).astype(np.float64))
     elif P.shape == (3, 4):
         P64 = P.astype(np.float64)
-        img = q @ P64[:, :3].T + P64[:, 3]
+        img = affine(q, P64[:, :3], P64[:, 3])
     else:
         raise ValueError(f"projection must be [3, 3] or [3, 4], got {P.shape}")
     z = img[:, 2:3]

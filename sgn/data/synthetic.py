@@ -34,7 +34,7 @@ from sgn.data import io
 from sgn.data.classes import SEMANTIC_KITTI
 from sgn.data.depth import depth_to_points
 from sgn.data.labels import downsample_labels, remap_labels
-from sgn.data.projection import camera_poses_from_lidar, voxel_centroids
+from sgn.data.projection import affine, camera_poses_from_lidar, voxel_centroids
 
 log = logging.getLogger(__name__)
 
@@ -318,9 +318,9 @@ def render_view(
     R, C = cam_to_world[:3, :3], cam_to_world[:3, 3]
     v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
     d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
-    dirs = d_cam @ R.T  # [H, W, 3], camera-z component 1 -> t is the depth
+    dirs = affine(d_cam, R)  # [H, W, 3], camera-z component 1 -> t is the depth
     with np.errstate(divide="ignore"):
-        inv = 1.0 / dirs
+        inv_planes = [np.ascontiguousarray(1.0 / dirs[..., a]) for a in range(3)]
     depth = np.full((H, W), np.inf)
     box = np.full((H, W), -1, dtype=np.int64)
     axis = np.zeros((H, W), dtype=np.int64)
@@ -328,36 +328,42 @@ def render_view(
     # cull: boxes behind the camera or too far; pixel bounding box from the projected corners
     corners = np.stack([np.stack([np.where(m & 1, hi[:, 0], lo[:, 0]), np.where(m & 2, hi[:, 1], lo[:, 1]),
                                   np.where(m & 4, hi[:, 2], lo[:, 2])], -1) for m in range(8)], 1)  # [M, 8, 3]
-    cc = (corners - C) @ R  # camera coordinates
+    cc = affine(corners - C, R.T)  # camera coordinates
     z = cc[..., 2]
     near = 0.05
-    for i in range(len(lo)):
-        zi = z[i]
-        if zi.max() <= near or zi.min() > max_depth:
+    zmin, zmax = z.min(1), z.max(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pu = K[0, 0] * cc[..., 0] / z + K[0, 2]
+        pv = K[1, 1] * cc[..., 1] / z + K[1, 2]
+    straddle = zmin <= near  # a box crossing the image plane may cover any pixel
+    bb = np.stack([np.floor(pu.min(1)), np.ceil(pu.max(1)) + 1, np.floor(pv.min(1)), np.ceil(pv.max(1)) + 1], 1)
+    bb = np.where(straddle[:, None], [0, W, 0, H], np.nan_to_num(bb, nan=0.0, posinf=W, neginf=0))
+    bb = np.clip(bb, 0, [W, W, H, H]).astype(np.int64)
+    live = (zmax > near) & (zmin <= max_depth) & (bb[:, 0] < bb[:, 1]) & (bb[:, 2] < bb[:, 3])
+    # near to far, so boxes hidden behind already drawn ones are skipped by one depth test
+    for i in np.flatnonzero(live)[np.argsort(zmin[live], kind="stable")]:
+        u0, u1, v0, v1 = bb[i]
+        if zmin[i] > near and depth[v0:v1, u0:u1].max() < zmin[i]:
             continue
-        if zi.min() <= near:
-            u0, u1, v0, v1 = 0, W, 0, H
-        else:
-            pu = K[0, 0] * cc[i, :, 0] / zi + K[0, 2]
-            pv = K[1, 1] * cc[i, :, 1] / zi + K[1, 2]
-            u0, u1 = max(int(np.floor(pu.min())), 0), min(int(np.ceil(pu.max())) + 1, W)
-            v0, v1 = max(int(np.floor(pv.min())), 0), min(int(np.ceil(pv.max())) + 1, H)
-            if u0 >= u1 or v0 >= v1:
-                continue
-        iv = inv[v0:v1, u0:u1]
+        # slab test per axis on contiguous [h, w] planes (reductions over a length-3 axis are slow)
+        mn, mx = [], []
         with np.errstate(invalid="ignore"):
-            t1 = (lo[i] - C) * iv
-            t2 = (hi[i] - C) * iv
-        tmin_ax = np.fmin(t1, t2)
-        tmax = np.fmax(t1, t2).min(-1)
-        tmin = tmin_ax.max(-1)
-        hit = (tmin <= tmax) & (tmin > near) & (tmin < depth[v0:v1, u0:u1])
+            for a in range(3):
+                iv = inv_planes[a][v0:v1, u0:u1]
+                t1 = (lo[i, a] - C[a]) * iv
+                t2 = (hi[i, a] - C[a]) * iv
+                mn.append(np.fmin(t1, t2))
+                mx.append(np.fmax(t1, t2))
+        tmin = np.maximum(np.maximum(mn[0], mn[1]), mn[2])
+        tmax = np.minimum(np.minimum(mx[0], mx[1]), mx[2])
+        sub_d = depth[v0:v1, u0:u1]
+        hit = (tmin <= tmax) & (tmin > near) & (tmin < sub_d)
         if not hit.any():
             continue
-        sub_d = depth[v0:v1, u0:u1]
         sub_d[hit] = tmin[hit]
         box[v0:v1, u0:u1][hit] = i
-        axis[v0:v1, u0:u1][hit] = tmin_ax.argmax(-1)[hit]
+        face = np.where((mn[0] >= mn[1]) & (mn[0] >= mn[2]), 0, np.where(mn[1] >= mn[2], 1, 2))
+        axis[v0:v1, u0:u1][hit] = face[hit]
 
     rgb = np.empty((H, W, 3), dtype=np.float32)
     sky = box < 0
@@ -374,7 +380,7 @@ def render_view(
         normal[np.arange(len(ax)), ax] = -np.sign(dirs[hit][np.arange(len(ax)), ax])
         light = np.array([0.35, 0.25, 0.9])
         light /= np.linalg.norm(light)
-        shade = 0.5 + 0.5 * np.clip(normal @ light, 0, 1)
+        shade = 0.5 + 0.5 * np.clip(affine(normal, light[None])[:, 0], 0, 1)
         f = scene.freq[bi][:, None]
         n1 = _hash_noise(np.floor(p * f))
         n2 = _hash_noise(np.floor(p * f * 4.0) + 7919)
@@ -413,8 +419,10 @@ def voxelize_scene(
             continue
         ix, iy, iz = np.meshgrid(*(np.arange(a, b) for a, b in zip(i0, i1)), indexing="ij")
         idx = np.stack([ix, iy, iz], -1).reshape(-1, 3)
-        cw = (org + s * (idx + 0.5)) @ R.T + t
-        inside = np.all((cw > lo[i] - grow) & (cw < hi[i] + grow), axis=1)
+        cw = affine(org + s * (idx + 0.5), R, t)
+        a, b = lo[i] - grow, hi[i] + grow
+        inside = ((cw[:, 0] > a[0]) & (cw[:, 0] < b[0]) & (cw[:, 1] > a[1]) & (cw[:, 1] < b[1])
+                  & (cw[:, 2] > a[2]) & (cw[:, 2] < b[2]))
         if inside.any():
             sel = idx[inside]
             out[sel[:, 0], sel[:, 1], sel[:, 2]] = raw[i]
@@ -441,23 +449,28 @@ def lidar_sweep(occupied: np.ndarray, sensor: np.ndarray, cfg: SyntheticConfig) 
     t_in = np.nan_to_num(np.fmax(np.fmin(t1, t2).max(1), 0.0), nan=0.0)
     t_out = np.fmin(np.fmax(t1, t2).min(1), 120.0)
     ok = t_in < t_out
-    d, t, t_out = d[ok], t_in[ok] + 1e-6, t_out[ok]
+    t, t_out = t_in[ok] + 1e-6, t_out[ok]
+    # positions in voxel units, one contiguous array per axis (no reductions over a length-3 axis)
+    a = (sensor - org) / s
+    bx, by, bz = (np.ascontiguousarray(d[ok, k] / s) for k in range(3))
     observed = np.zeros(int(np.prod(gs)), dtype=bool)
     hit = np.zeros_like(observed)
     occ = occupied.reshape(-1)
-    strides = np.array([gs[1] * gs[2], gs[2], 1])
+    X, Y, Z = (int(g) for g in gs)
     step = 0.5 * s
     while len(t):
-        p = sensor + d * t[:, None]
-        idx = np.floor((p - org) / s).astype(np.int64)
-        inb = np.all((idx >= 0) & (idx < gs), axis=1)
-        flat = (np.clip(idx, 0, gs - 1) * strides).sum(1)
+        ix = np.floor(a[0] + bx * t).astype(np.int64)
+        iy = np.floor(a[1] + by * t).astype(np.int64)
+        iz = np.floor(a[2] + bz * t).astype(np.int64)
+        inb = (ix >= 0) & (ix < X) & (iy >= 0) & (iy < Y) & (iz >= 0) & (iz < Z)
+        flat = (np.clip(ix, 0, X - 1) * Y + np.clip(iy, 0, Y - 1)) * Z + np.clip(iz, 0, Z - 1)
         observed[flat[inb]] = True
         stop = inb & occ[flat]
         hit[flat[stop]] = True
         t = t + step
         keep = ~stop & (t < t_out)
-        d, t, t_out = d[keep], t[keep], t_out[keep]
+        if not keep.all():
+            bx, by, bz, t, t_out = bx[keep], by[keep], bz[keep], t[keep], t_out[keep]
     return observed.reshape(tuple(gs)), hit.reshape(tuple(gs))
 
 
@@ -568,7 +581,7 @@ def camera_visibility(
     sel = np.flatnonzero(candidates.reshape(-1)) if candidates is not None else np.arange(len(c))
     c = c[sel]
     world_to_cam = np.linalg.inv(cam_to_world) @ traj[f]  # keyframe lidar -> camera g
-    q = c @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    q = affine(c, world_to_cam[:3, :3], world_to_cam[:3, 3])
     z = q[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.floor(K[0, 0] * q[:, 0] / z + K[0, 2] + 0.5).astype(np.int64)
