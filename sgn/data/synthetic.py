@@ -24,7 +24,7 @@ import functools
 import logging
 import time
 import zlib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -78,7 +78,6 @@ class SyntheticConfig:
     lidar_beams: int = 32
     lidar_azimuths: int = 720
     lidar_offsets: tuple[int, ...] = (0, 6, 12, 20, -6)  # frames the simulated lidar sweeps from
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 PRESETS: dict[str, SyntheticConfig] = {
