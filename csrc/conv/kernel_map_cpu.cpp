@@ -3,6 +3,8 @@
 #include "conv/conv.h"
 #include "hash/coord_hash.h"
 
+#include <algorithm>
+
 namespace sgn {
 
 namespace {
@@ -12,6 +14,39 @@ void check_triple(at::IntArrayRef v, const char* name, int64_t min_value) {
 }
 }  // namespace
 
+namespace {
+
+// Packed keys of coords in ascending order, and the coords row of each (empty: already sorted).
+// Raises naming both rows on a duplicate coordinate.
+struct SortedCoords {
+  std::vector<int64_t> keys, rows;
+  inline int64_t row(int64_t p) const { return rows.empty() ? p : rows[p]; }
+};
+
+SortedCoords sort_coords(const at::Tensor& coords, const Grid& g) {
+  SortedCoords s;
+  s.keys = pack_coords(coords, g);
+  const int64_t n = (int64_t)s.keys.size();
+  bool sorted = true;
+  for (int64_t p = 1; p < n && sorted; ++p) sorted = s.keys[p - 1] < s.keys[p];
+  if (!sorted) {
+    s.rows.resize(n);
+    for (int64_t p = 0; p < n; ++p) s.rows[p] = p;
+    radix_sort_pairs(s.keys, s.rows, g.num_keys());  // stable: equal keys keep row order
+  }
+  for (int64_t p = 1; p < n; ++p)
+    if (s.keys[p - 1] == s.keys[p]) {
+      const int32_t* c = coords.data_ptr<int32_t>() + 4 * s.row(p);
+      TORCH_CHECK(false, "sgn: duplicate coordinate (b, x, y, z) = (", c[0], ", ", c[1], ", ", c[2], ", ", c[3],
+                  ") in coords rows ", s.row(p - 1), " and ", s.row(p));
+    }
+  return s;
+}
+
+}  // namespace
+
+// Neighbours are found by merge-joining the sorted keys with themselves shifted by each
+// offset's key delta: a linear, cache-friendly walk instead of one hash probe per pair.
 at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape, int64_t batch_size,
                         at::IntArrayRef kernel_size, at::IntArrayRef dilation) {
   check_coords(coords);
@@ -24,23 +59,29 @@ at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape,
   const int64_t K = (int64_t)off.size() / 3, centre = K / 2;
   auto nbr = at::full({n, K}, -1, at::kInt);
   if (n == 0) return nbr;
-  OwnedHashTable h = coords_table(coords, g);
-  const HashTable& t = h.table;
+  const SortedCoords s = sort_coords(coords, g);
+  const int64_t* keys = s.keys.data();
   const int32_t* c = coords.data_ptr<int32_t>();
   int32_t* m = nbr.data_ptr<int32_t>();
   // Mirror symmetry: j is i's neighbour at offset k iff i is j's at K-1-k, so only the
-  // offsets before the centre are looked up; each (j, K-1-k) is written by one i only.
-  at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i) {
-      const int32_t* p = c + 4 * i;
-      m[i * K + centre] = (int32_t)i;
-      for (int64_t k = 0; k < centre; ++k) {
-        const int64_t x = p[1] + off[3 * k], y = p[2] + off[3 * k + 1], z = p[3] + off[3 * k + 2];
-        if (!g.inside(x, y, z)) continue;
-        const int32_t j = t.find(g.key(p[0], x, y, z));
-        if (j < 0) continue;
-        m[i * K + k] = j;
-        m[(int64_t)j * K + (K - 1 - k)] = (int32_t)i;
+  // offsets before the centre are searched; each (j, K-1-k) is written by one i only.
+  at::parallel_for(0, n, 2048, [&](int64_t a, int64_t b) {
+    for (int64_t p = a; p < b; ++p) m[s.row(p) * K + centre] = (int32_t)s.row(p);
+    for (int64_t k = 0; k < centre; ++k) {
+      const int64_t dx = off[3 * k], dy = off[3 * k + 1], dz = off[3 * k + 2];
+      const int64_t delta = (dx * g.Y + dy) * g.Z + dz;
+      int64_t j = std::lower_bound(keys, keys + n, keys[a] + delta) - keys;
+      for (int64_t p = a; p < b; ++p) {
+        const int64_t i = s.row(p);
+        const int32_t* q = c + 4 * i;
+        if (!g.inside(q[1] + dx, q[2] + dy, q[3] + dz)) continue;
+        const int64_t target = keys[p] + delta;
+        while (j < n && keys[j] < target) ++j;
+        if (j < n && keys[j] == target) {
+          const int64_t r = s.row(j);
+          m[i * K + k] = (int32_t)r;
+          m[r * K + (K - 1 - k)] = (int32_t)i;
+        }
       }
     }
   });
@@ -62,11 +103,12 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
   const std::vector<int64_t> off = kernel_offsets(kernel_size, dilation, false);
   const int64_t K = (int64_t)off.size() / 3;
   if (n == 0) return {at::empty({0, 4}, at::kInt), at::empty({0, K}, at::kInt)};
-  OwnedHashTable h = coords_table(coords, g);
-  const HashTable& t = h.table;
+  const SortedCoords s = sort_coords(coords, g);
+  const int64_t* keys = s.keys.data();
   const int32_t* c = coords.data_ptr<int32_t>();
-  const int64_t s[3] = {stride[0], stride[1], stride[2]}, pd[3] = {padding[0], padding[1], padding[2]};
-  // Candidate outputs: o = (p + pad - k*d) / stride where divisible and inside the output grid.
+  const int64_t st[3] = {stride[0], stride[1], stride[2]}, pd[3] = {padding[0], padding[1], padding[2]};
+  // Candidate outputs: o = (p + pad - k*d) / stride where divisible and inside the output grid;
+  // de-duplicated with a hash set and radix-sorted, so output sites come out in (b, x, y, z) order.
   std::vector<int64_t> cand(n * K);
   at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
     for (int64_t i = a; i < b; ++i) {
@@ -76,8 +118,8 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
         bool ok = true;
         for (int d = 0; d < 3 && ok; ++d) {
           const int64_t num = p[1 + d] + pd[d] - off[3 * k + d];
-          ok = num >= 0 && num % s[d] == 0;
-          o[d] = ok ? num / s[d] : 0;
+          ok = num >= 0 && num % st[d] == 0;
+          o[d] = ok ? num / st[d] : 0;
         }
         cand[i * K + k] = ok && go.inside(o[0], o[1], o[2]) ? go.key(p[0], o[0], o[1], o[2]) : -1;
       }
@@ -89,15 +131,23 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
   auto nbr = at::full({m_out, K}, -1, at::kInt);
   int32_t* oc = out_coords.data_ptr<int32_t>();
   int32_t* m = nbr.data_ptr<int32_t>();
-  at::parallel_for(0, m_out, 1024, [&](int64_t a, int64_t b) {
-    for (int64_t r = a; r < b; ++r) {
-      int32_t* o = oc + 4 * r;
-      go.decode(out_keys[r], o);
-      for (int64_t k = 0; k < K; ++k) {
-        const int64_t x = o[1] * s[0] - pd[0] + off[3 * k];
-        const int64_t y = o[2] * s[1] - pd[1] + off[3 * k + 1];
-        const int64_t z = o[3] * s[2] - pd[2] + off[3 * k + 2];
-        if (g.inside(x, y, z)) m[r * K + k] = t.find(g.key(o[0], x, y, z));
+  at::parallel_for(0, m_out, 1024, [&](int64_t r, int64_t e) {
+    for (int64_t q = r; q < e; ++q) go.decode(out_keys[q], oc + 4 * q);
+  });
+  // For a fixed offset the input key o*stride - pad + k*d grows with the output key: merge-join.
+  at::parallel_for(0, m_out, 2048, [&](int64_t a, int64_t b) {
+    for (int64_t k = 0; k < K; ++k) {
+      int64_t j = -1;
+      for (int64_t r = a; r < b; ++r) {
+        const int32_t* o = oc + 4 * r;
+        const int64_t x = o[1] * st[0] - pd[0] + off[3 * k];
+        const int64_t y = o[2] * st[1] - pd[1] + off[3 * k + 1];
+        const int64_t z = o[3] * st[2] - pd[2] + off[3 * k + 2];
+        if (!g.inside(x, y, z)) continue;
+        const int64_t target = g.key(o[0], x, y, z);
+        if (j < 0) j = std::lower_bound(keys, keys + n, target) - keys;
+        while (j < n && keys[j] < target) ++j;
+        if (j < n && keys[j] == target) m[r * K + k] = (int32_t)s.row(j);
       }
     }
   });

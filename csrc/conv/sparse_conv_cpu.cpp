@@ -6,6 +6,7 @@
 #include <cstring>
 #include <exception>
 #include <mutex>
+#include <type_traits>
 
 #ifdef _OPENMP
 #include <omp.h>
@@ -97,7 +98,7 @@ bool use_fused(int64_t cin, int64_t cout, int64_t algo) {
 // -------------------------------------------------------------------- tiled GEMM path
 template <typename scalar_t>
 void forward_gemm(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr, scalar_t* out,
-                  int64_t n_out, int64_t K, int64_t cin, int64_t cout, int64_t centre) {
+                  int64_t n_out, int64_t K, int64_t cin, int64_t cout, int64_t centre, bool reverse) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t n_tiles = (n_out + kTileRows - 1) / kTileRows;
   run_chunks(n_tiles, [&](int64_t tile) {
@@ -118,7 +119,7 @@ void forward_gemm(const scalar_t* x, const scalar_t* w, const scalar_t* bias, co
         }
         int64_t cnt = 0;
         for (int64_t r = 0; r < nr; ++r) {
-          const int32_t j = nbr[(r0 + r) * K + k];
+          const int32_t j = nbr[(r0 + r) * K + (reverse ? K - 1 - k : k)];
           if (j < 0) continue;
           rows[cnt] = (int32_t)r;
           std::memcpy(gbuf.data() + cnt * cin, x + (int64_t)j * cin, sizeof(scalar_t) * cin);
@@ -179,36 +180,99 @@ void weight_grad_gemm(const scalar_t* x, const scalar_t* g, const int32_t* nbr, 
 
 // -------------------------------------------------------------------- fused row path
 // One output row at a time, accumulators in registers: best when channels are few and
-// the GEMM path would be bound by its gathers (the SVPN's 16 channels).
-template <typename scalar_t, int COUT>
-void forward_fused_fixed(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr,
-                         scalar_t* out, int64_t n_out, int64_t K, int64_t cin) {
-  using acc_t = at::opmath_type<scalar_t>;
-  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i) {
-      acc_t acc[COUT];
-      for (int c = 0; c < COUT; ++c) acc[c] = bias ? (acc_t)bias[c] : acc_t(0);
-      const int32_t* nb = nbr + i * K;
-      for (int64_t k = 0; k < K; ++k) {
-        const int32_t j = nb[k];
-        if (j < 0) continue;
-        const scalar_t* xr = x + (int64_t)j * cin;
-        const scalar_t* wk = w + k * cin * COUT;
-        for (int64_t ci = 0; ci < cin; ++ci) {
-          const acc_t xv = (acc_t)xr[ci];
-          const scalar_t* wr = wk + ci * COUT;
-          for (int c = 0; c < COUT; ++c) acc[c] += xv * (acc_t)wr[c];
-        }
+// the GEMM path would be bound by its gathers (the SVPN's 16 channels). float32 with
+// Cout in {8, 16, 24, 32} uses 8-wide vectors (AVX2+FMA when the CPU has them, chosen at
+// run time); other cases use the generic loop.
+typedef float v8sf __attribute__((vector_size(32)));
+
+inline v8sf load8(const float* p) { v8sf v; std::memcpy(&v, p, sizeof(v)); return v; }
+inline void store8(float* p, v8sf v) { std::memcpy(p, &v, sizeof(v)); }
+
+template <int NV>
+inline __attribute__((always_inline)) void fused_rows_f32(const float* x, const float* w, const float* bias,
+                                                          const int32_t* nbr, float* out, int64_t i0, int64_t i1,
+                                                          int64_t K, int64_t cin, bool reverse) {
+  constexpr int C = NV * 8;
+  for (int64_t i = i0; i < i1; ++i) {
+    v8sf acc[NV];
+    for (int v = 0; v < NV; ++v) acc[v] = bias ? load8(bias + 8 * v) : v8sf{};
+    const int32_t* nb = nbr + i * K;
+    for (int64_t k = 0; k < K; ++k) {
+      const int32_t j = nb[reverse ? K - 1 - k : k];
+      if (j < 0) continue;
+      const float* xr = x + (int64_t)j * cin;
+      const float* wk = w + k * cin * C;
+      for (int64_t ci = 0; ci < cin; ++ci) {
+        const float xv = xr[ci];
+        for (int v = 0; v < NV; ++v) acc[v] += xv * load8(wk + ci * C + 8 * v);
       }
-      scalar_t* o = out + i * COUT;
-      for (int c = 0; c < COUT; ++c) o[c] = (scalar_t)acc[c];
     }
+    for (int v = 0; v < NV; ++v) store8(out + i * C + 8 * v, acc[v]);
+  }
+}
+
+template <int NV>
+inline __attribute__((always_inline)) void fused_wgrad_f32(const float* x, const float* g, const int32_t* nbr,
+                                                           float* pw, int64_t i0, int64_t i1, int64_t K,
+                                                           int64_t cin) {
+  constexpr int C = NV * 8;
+  for (int64_t i = i0; i < i1; ++i) {
+    v8sf gv[NV];
+    for (int v = 0; v < NV; ++v) gv[v] = load8(g + i * C + 8 * v);
+    for (int64_t k = 0; k < K; ++k) {
+      const int32_t j = nbr[i * K + k];
+      if (j < 0) continue;
+      const float* xr = x + (int64_t)j * cin;
+      float* pk = pw + k * cin * C;
+      for (int64_t ci = 0; ci < cin; ++ci) {
+        const float xv = xr[ci];
+        for (int v = 0; v < NV; ++v) store8(pk + ci * C + 8 * v, load8(pk + ci * C + 8 * v) + xv * gv[v]);
+      }
+    }
+  }
+}
+
+template <int NV>
+__attribute__((target("avx2,fma"))) void fused_rows_f32_avx2(const float* x, const float* w, const float* b,
+                                                              const int32_t* m, float* o, int64_t i0, int64_t i1,
+                                                              int64_t K, int64_t cin, bool rev) {
+  fused_rows_f32<NV>(x, w, b, m, o, i0, i1, K, cin, rev);
+}
+template <int NV>
+void fused_rows_f32_base(const float* x, const float* w, const float* b, const int32_t* m, float* o, int64_t i0,
+                         int64_t i1, int64_t K, int64_t cin, bool rev) {
+  fused_rows_f32<NV>(x, w, b, m, o, i0, i1, K, cin, rev);
+}
+template <int NV>
+__attribute__((target("avx2,fma"))) void fused_wgrad_f32_avx2(const float* x, const float* g, const int32_t* m,
+                                                               float* pw, int64_t i0, int64_t i1, int64_t K,
+                                                               int64_t cin) {
+  fused_wgrad_f32<NV>(x, g, m, pw, i0, i1, K, cin);
+}
+template <int NV>
+void fused_wgrad_f32_base(const float* x, const float* g, const int32_t* m, float* pw, int64_t i0, int64_t i1,
+                          int64_t K, int64_t cin) {
+  fused_wgrad_f32<NV>(x, g, m, pw, i0, i1, K, cin);
+}
+
+inline bool cpu_has_avx2() {
+  static const bool yes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return yes;
+}
+
+template <int NV>
+void forward_fused_f32(const float* x, const float* w, const float* bias, const int32_t* nbr, float* out,
+                       int64_t n_out, int64_t K, int64_t cin, bool reverse) {
+  const bool avx2 = cpu_has_avx2();
+  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
+    if (avx2) fused_rows_f32_avx2<NV>(x, w, bias, nbr, out, a, b, K, cin, reverse);
+    else fused_rows_f32_base<NV>(x, w, bias, nbr, out, a, b, K, cin, reverse);
   });
 }
 
 template <typename scalar_t>
 void forward_fused_any(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr,
-                       scalar_t* out, int64_t n_out, int64_t K, int64_t cin, int64_t cout) {
+                       scalar_t* out, int64_t n_out, int64_t K, int64_t cin, int64_t cout, bool reverse) {
   using acc_t = at::opmath_type<scalar_t>;
   at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
     std::vector<acc_t> acc(cout);
@@ -216,7 +280,7 @@ void forward_fused_any(const scalar_t* x, const scalar_t* w, const scalar_t* bia
       for (int64_t c = 0; c < cout; ++c) acc[c] = bias ? (acc_t)bias[c] : acc_t(0);
       const int32_t* nb = nbr + i * K;
       for (int64_t k = 0; k < K; ++k) {
-        const int32_t j = nb[k];
+        const int32_t j = nb[reverse ? K - 1 - k : k];
         if (j < 0) continue;
         const scalar_t* xr = x + (int64_t)j * cin;
         const scalar_t* wk = w + k * cin * cout;
@@ -232,6 +296,7 @@ void forward_fused_any(const scalar_t* x, const scalar_t* w, const scalar_t* bia
   });
 }
 
+// Partial weight gradients per fixed chunk of output rows, summed in chunk order.
 template <typename scalar_t>
 void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr, scalar_t* gw, int64_t n_out,
                        int64_t K, int64_t cin, int64_t cout) {
@@ -239,11 +304,27 @@ void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr,
   const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk;
   const int64_t wsize = K * cin * cout;
   std::vector<acc_t> partial(n_chunks * wsize, acc_t(0));
+  constexpr bool is_f32 = std::is_same<scalar_t, float>::value;
+  const int nv = (is_f32 && cout % 8 == 0 && cout <= 32) ? (int)(cout / 8) : 0;
+  const bool avx2 = cpu_has_avx2();
   at::parallel_for(0, n_chunks, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t ch = c0; ch < c1; ++ch) {
       acc_t* pw = partial.data() + ch * wsize;
-      const int64_t r1 = std::min(n_out, (ch + 1) * kGradChunk);
-      for (int64_t i = ch * kGradChunk; i < r1; ++i) {
+      const int64_t r0 = ch * kGradChunk, r1 = std::min(n_out, (ch + 1) * kGradChunk);
+      if constexpr (is_f32) {
+        if (nv) {
+          using fn_t = void (*)(const float*, const float*, const int32_t*, float*, int64_t, int64_t, int64_t,
+                                int64_t);
+          static const fn_t avx[4] = {fused_wgrad_f32_avx2<1>, fused_wgrad_f32_avx2<2>, fused_wgrad_f32_avx2<3>,
+                                      fused_wgrad_f32_avx2<4>};
+          static const fn_t base[4] = {fused_wgrad_f32_base<1>, fused_wgrad_f32_base<2>, fused_wgrad_f32_base<3>,
+                                       fused_wgrad_f32_base<4>};
+          (avx2 ? avx : base)[nv - 1](reinterpret_cast<const float*>(x), reinterpret_cast<const float*>(g), nbr,
+                                       reinterpret_cast<float*>(pw), r0, r1, K, cin);
+          continue;
+        }
+      }
+      for (int64_t i = r0; i < r1; ++i) {
         const scalar_t* gr = g + i * cout;
         for (int64_t k = 0; k < K; ++k) {
           const int32_t j = nbr[i * K + k];
@@ -271,7 +352,7 @@ void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr,
 }  // namespace
 
 at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
-                            const at::Tensor& nbr, int64_t centre, int64_t algo) {
+                            const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse) {
   check_conv_args(x, weight, nbr, centre);
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
@@ -290,16 +371,19 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
     const int32_t* mp = nbr.data_ptr<int32_t>();
     scalar_t* op = out.data_ptr<scalar_t>();
     if (!fused) {
-      forward_gemm<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, centre);
-    } else if (cout == 16) {
-      forward_fused_fixed<scalar_t, 16>(xp, wp, bp, mp, op, n_out, K, cin);
-    } else if (cout == 8) {
-      forward_fused_fixed<scalar_t, 8>(xp, wp, bp, mp, op, n_out, K, cin);
-    } else if (cout == 32) {
-      forward_fused_fixed<scalar_t, 32>(xp, wp, bp, mp, op, n_out, K, cin);
-    } else {
-      forward_fused_any<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout);
+      forward_gemm<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, centre, reverse);
+      return;
     }
+    if (std::is_same<scalar_t, float>::value && cout % 8 == 0 && cout <= 32) {
+      using fn_t = void (*)(const float*, const float*, const float*, const int32_t*, float*, int64_t, int64_t,
+                            int64_t, bool);
+      static const fn_t fns[4] = {forward_fused_f32<1>, forward_fused_f32<2>, forward_fused_f32<3>,
+                                  forward_fused_f32<4>};
+      return fns[cout / 8 - 1](reinterpret_cast<const float*>(xp), reinterpret_cast<const float*>(wp),
+                               reinterpret_cast<const float*>(bp), mp, reinterpret_cast<float*>(op), n_out, K, cin,
+                               reverse);
+    }
+    forward_fused_any<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, reverse);
   });
   return out;
 }

@@ -8,8 +8,6 @@ namespace sgn {
 
 void check_coords(const at::Tensor& coords);
 std::vector<int64_t> pack_coords(const at::Tensor& coords, const Grid& g);
-// Table of coords rows; raises naming both rows on a duplicate coordinate.
-OwnedHashTable coords_table(const at::Tensor& coords, const Grid& g, std::vector<int64_t>* keys_out = nullptr);
 
 std::tuple<at::Tensor, at::Tensor> hash_build(const at::Tensor& keys, int64_t capacity);
 at::Tensor hash_query(const at::Tensor& table_keys, const at::Tensor& table_vals, const at::Tensor& queries);

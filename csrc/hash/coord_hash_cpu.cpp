@@ -83,20 +83,6 @@ void check_coords(const at::Tensor& coords) {
   TORCH_CHECK(coords.size(0) < INT32_MAX, "sgn: at most 2^31 - 1 sites, got ", coords.size(0));
 }
 
-OwnedHashTable coords_table(const at::Tensor& coords, const Grid& g, std::vector<int64_t>* keys_out) {
-  std::vector<int64_t> keys = pack_coords(coords, g);
-  OwnedHashTable h((int64_t)keys.size());
-  int64_t dup = insert_rows(h.table, keys.data(), (int64_t)keys.size());
-  if (dup >= 0) {
-    int64_t other = h.table.find(keys[dup]);
-    const int32_t* c = coords.data_ptr<int32_t>() + 4 * dup;
-    TORCH_CHECK(false, "sgn: duplicate coordinate (b, x, y, z) = (", c[0], ", ", c[1], ", ", c[2], ", ", c[3],
-                ") in coords rows ", std::min(other, (int64_t)dup), " and ", std::max(other, (int64_t)dup));
-  }
-  if (keys_out) *keys_out = std::move(keys);
-  return h;
-}
-
 // ---------------------------------------------------------------------------- ops
 
 std::tuple<at::Tensor, at::Tensor> hash_build(const at::Tensor& keys, int64_t capacity) {

@@ -74,7 +74,11 @@ class _SparseConvFn(torch.autograd.Function):
         grad_out = grad_out.contiguous()
         gx = gw = gb = None
         if ctx.needs_input_grad[0]:
-            gx = ops.conv_forward(grad_out, weight.transpose(1, 2).contiguous(), None, kmap.transposed(), kmap.centre)
+            wt = weight.transpose(1, 2).contiguous()
+            if kmap.symmetric:  # the transposed map is the map itself with offsets mirrored
+                gx = ops.conv_forward(grad_out, wt, None, kmap.nbr, kmap.centre, 0, True)
+            else:
+                gx = ops.conv_forward(grad_out, wt, None, kmap.transposed(), kmap.centre)
         if ctx.needs_input_grad[1]:
             gw = ops.conv_weight_grad(x, grad_out, kmap.nbr, kmap.centre)
         if ctx.has_bias and ctx.needs_input_grad[2]:

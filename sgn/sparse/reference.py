@@ -98,9 +98,12 @@ def invert_map(nbr: torch.Tensor, n_in: int) -> torch.Tensor:
 
 
 def conv_forward(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, nbr: torch.Tensor,
-                 centre: int) -> torch.Tensor:
+                 centre: int, algo: int = 0, reverse: bool = False) -> torch.Tensor:
     """``out[i] = bias + sum_k x[nbr[i, k]] @ weight[k]``; x ``[N_in, Cin]``, weight ``[K, Cin, Cout]``,
-    nbr ``[N_out, K]``; ``centre`` >= 0 names an offset with ``nbr[:, centre] == arange``."""
+    nbr ``[N_out, K]``; ``centre`` >= 0 names an offset with ``nbr[:, centre] == arange``;
+    ``reverse``: offset k reads column K-1-k (a mirrored submanifold map); ``algo`` is the C++ kernel choice."""
+    if reverse:
+        nbr = nbr.flip(1)
     n_out = nbr.shape[0]
     out = x.new_zeros(n_out, weight.shape[2])
     if bias is not None:
@@ -115,7 +118,8 @@ def conv_forward(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | Non
     return out
 
 
-def conv_weight_grad(x: torch.Tensor, grad_out: torch.Tensor, nbr: torch.Tensor, centre: int) -> torch.Tensor:
+def conv_weight_grad(x: torch.Tensor, grad_out: torch.Tensor, nbr: torch.Tensor, centre: int,
+                     algo: int = 0) -> torch.Tensor:
     """``dW[k] = sum_i x[nbr[i, k]]^T grad_out[i]`` -> ``[K, Cin, Cout]``."""
     k_total = nbr.shape[1]
     gw = x.new_zeros(k_total, x.shape[1], grad_out.shape[1])
