@@ -1,5 +1,17 @@
 """Datasets, on-disk formats, projections and synthetic scenes for SGN.
 
+Modules:
+  classes        class tables of both datasets (names, learning maps, weights, colours); numpy only
+  io             readers / writers of every file format of SPEC §12 (bit-packed voxels, .label,
+                 calib.txt, poses.txt, images, label .npy, depth .npy, pseudo-lidar .bin)
+  labels         learning map and the 1:2 downsampling rule
+  projection     voxel centroids -> pixels, FOV masks, poses and temporal frames (SPEC §4)
+  depth          depth -> pseudo-lidar (SPEC §6.1), OpenCV StereoSGBM depth
+  dataset        SSCDataset base, flip augmentation, ``build_dataset``, ``collate``
+  semantic_kitti, kitti360   the two layouts
+  synthetic      procedural driving scenes written in the SemanticKITTI layout
+  commands/      ``sgn make-synthetic``, ``sgn prepare-labels``, ``sgn depth``
+
 ``sgn.data.classes`` and ``sgn.data.io`` import only numpy; the torch datasets load
 lazily on first use of :func:`build_dataset` / :func:`collate` or the dataset classes.
 """
