@@ -19,6 +19,9 @@ log = logging.getLogger(__name__)
 try:
     from sgn import _C  # noqa: F401  (loading the library registers torch.ops.sgn.*)
     _EXT_ERROR = ""
+    from sgn.sparse import fake as _fake
+
+    _fake.register()
 except ImportError as exc:  # not built: the torch backend serves
     _C = None
     _EXT_ERROR = str(exc)

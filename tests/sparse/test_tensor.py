@@ -52,3 +52,26 @@ def test_backend_info_reports_build():
     assert info["backend"] in ("cpp", "torch") and isinstance(info["threads"], int)
     with pytest.raises(ValueError):
         sp.set_backend("spconv")
+
+
+def test_fake_tensor_kernels_give_output_shapes():
+    pytest.importorskip("sgn._C")
+    from torch._subclasses.fake_tensor import FakeTensorMode
+    from torch.fx.experimental.symbolic_shapes import ShapeEnv
+
+    with FakeTensorMode(shape_env=ShapeEnv()):
+        x, w = torch.empty(10, 4), torch.empty(27, 4, 6)
+        nbr = torch.empty(7, 27, dtype=torch.int32)
+        assert torch.ops.sgn.conv_forward(x, w, None, nbr, -1).shape == (7, 6)
+        assert torch.ops.sgn.conv_weight_grad(x, torch.empty(7, 6), nbr, -1).shape == (27, 4, 6)
+        assert torch.ops.sgn.scatter_sum(x, torch.empty(10, dtype=torch.long), 3).shape == (3, 4)
+        u, inv, cnt = torch.ops.sgn.unique_coords(torch.empty(10, 4, dtype=torch.int32))
+        assert inv.shape == (10,) and u.shape[1] == 4
+
+
+def test_bfloat16_conv_close_to_float32(backend):
+    dense, mask, x = random_sparse(2, (8, 8, 6), 16, 0.3, seed=3, dtype=torch.float32)
+    conv = sp.SubMConv3d(16, 16, 3)
+    ref = conv(x).features
+    out = conv.to(torch.bfloat16)(x.replace_features(x.features.bfloat16())).features
+    torch.testing.assert_close(out.float(), ref, rtol=0.05, atol=0.05)

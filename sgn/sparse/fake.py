@@ -1,0 +1,54 @@
+"""Fake (meta) kernels of the C++ ops, so ``torch.compile`` / ``FakeTensorMode`` can trace them.
+
+Output sizes that depend on the data (new output sites, unique rows) are dynamic sizes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def register() -> None:
+    lib = "sgn::"
+
+    @torch.library.register_fake(lib + "subm_map")
+    def _(coords, spatial_shape, batch_size, kernel_size, dilation):
+        return coords.new_empty(coords.shape[0], math.prod(kernel_size), dtype=torch.int32)
+
+    @torch.library.register_fake(lib + "conv_map")
+    def _(coords, spatial_shape, batch_size, kernel_size, stride, padding, dilation, out_shape):
+        m = torch.library.get_ctx().new_dynamic_size()
+        k = math.prod(kernel_size)
+        return coords.new_empty(m, 4, dtype=torch.int32), coords.new_empty(m, k, dtype=torch.int32)
+
+    @torch.library.register_fake(lib + "invert_map")
+    def _(nbr, n_in):
+        return nbr.new_empty(n_in, nbr.shape[1])
+
+    @torch.library.register_fake(lib + "conv_forward")
+    def _(x, weight, bias, nbr, centre, algo=0, reverse=False):
+        return x.new_empty(nbr.shape[0], weight.shape[2])
+
+    @torch.library.register_fake(lib + "conv_weight_grad")
+    def _(x, grad_out, nbr, centre, algo=0):
+        return x.new_empty(nbr.shape[1], x.shape[1], grad_out.shape[1])
+
+    @torch.library.register_fake(lib + "scatter_sum")
+    def _(src, index, dim_size):
+        return src.new_empty(dim_size, src.shape[1])
+
+    @torch.library.register_fake(lib + "scatter_count")
+    def _(index, dim_size):
+        return index.new_empty(dim_size)
+
+    @torch.library.register_fake(lib + "scatter_max")
+    def _(src, index, dim_size):
+        return src.new_empty(dim_size, src.shape[1]), index.new_empty(dim_size, src.shape[1])
+
+    @torch.library.register_fake(lib + "unique_coords")
+    def _(coords):
+        u = torch.library.get_ctx().new_dynamic_size()
+        return (coords.new_empty(u, 4), coords.new_empty(coords.shape[0], dtype=torch.long),
+                coords.new_empty(u, dtype=torch.long))
