@@ -89,3 +89,28 @@ def test_depth_convert_and_sgbm(tiny_root):
     pts = io.read_points(base / "from_disp" / "sequences" / "00" / "000000.bin")
     ref = io.read_points(base / "sequences_msnet3d_lidar" / "sequences" / "00" / "000000.bin")
     np.testing.assert_allclose(pts, ref, rtol=1e-4, atol=1e-3)
+
+
+def test_interrupted_prepare_labels_leaves_no_partial_file_and_resumes(tiny_root, monkeypatch):
+    import sgn.data.labels as labels_mod
+
+    labels = tiny_root / "dataset" / "labels" / "00"
+    ref = {p.name: p.read_bytes() for p in labels.iterdir()}
+    shutil.rmtree(labels)
+    real = labels_mod.downsample_labels
+    calls = {"n": 0}
+
+    def interrupt_second(y, factor=2):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(y, factor)
+
+    monkeypatch.setattr(labels_mod, "downsample_labels", interrupt_second)
+    args = ["prepare-labels", "--root", str(tiny_root), "--grid-size", "64", "64", "8"]
+    assert main(args) == 130
+    written = sorted(p.name for p in labels.iterdir())
+    assert written == ["000000_1_1.npy", "000000_1_2.npy", "000001_1_1.npy"]  # whole files only, no temp files
+    monkeypatch.setattr(labels_mod, "downsample_labels", real)
+    assert main(args) == 0
+    assert {p.name: p.read_bytes() for p in labels.iterdir()} == ref

@@ -76,3 +76,20 @@ def test_kitti360_temporal_frames_skip_missing_poses(kitti360_root):
 def test_kitti360_requires_19_classes(kitti360_root):
     with pytest.raises(ValueError, match="num_classes = 20"):
         build_dataset(_cfg(kitti360_root, num_classes=20), "train")
+
+
+def test_prepare_labels_adds_the_missing_1_2_files(kitti360_root, tmp_path):
+    import shutil
+
+    from sgn.cli import main
+    from sgn.data.labels import downsample_labels
+
+    root = tmp_path / "k360"
+    shutil.copytree(kitti360_root, root)
+    args = ["prepare-labels", "--root", str(root), "--dataset", "kitti360", "--grid-size", *map(str, GRID)]
+    assert main(args) == 0
+    ldir = root / "preprocess" / "labels" / SEQ
+    for f in ("000000", "000005"):
+        y1 = io.read_label_npy(ldir / f"{f}_1_1.npy", GRID)
+        np.testing.assert_array_equal(io.read_label_npy(ldir / f"{f}_1_2.npy", (8, 8, 2)), downsample_labels(y1))
+    assert main(args) == 0  # everything done: nothing to rewrite
