@@ -29,7 +29,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "prepare-labels": ("sgn.data.commands.prepare_labels", "write the preprocessed *_1_1.npy / *_1_2.npy labels"),
     "depth": ("sgn.data.commands.depth", "stereo depth maps and pseudo-lidar point clouds"),
     "convert-checkpoint": ("sgn.models.convert", "convert a reference-implementation checkpoint"),
-    "bench": ("sgn.sparse.bench_command", "run the sparse-convolution benchmark"),
 }
 
 

@@ -52,6 +52,7 @@ class _ConvRecord:
 
     kmap: KernelMap
     kernel_size: tuple[int, int, int]
+    out_coords: torch.Tensor
     in_coords: torch.Tensor
     in_shape: tuple[int, int, int]
     in_token: int
@@ -101,7 +102,7 @@ def conv_with_map(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tens
                                None if bias is None else bias.contiguous(), kmap)
 
 
-def _check_key(x: SparseTensor, key, kind: str, spec) -> None:
+def _check_key(x: SparseTensor, key: str | None, kind: str) -> None:
     if key is None:
         return
     prev = x._cache.get(("indice_key", key))
@@ -118,7 +119,7 @@ def subm_kernel_map(x: SparseTensor, kernel_size: Sequence[int], dilation: Seque
     cache_key = (x._token, "subm", kernel_size, dilation)
     kmap = x._cache.get(cache_key)
     if kmap is None:
-        _check_key(x, indice_key, "subm", cache_key)
+        _check_key(x, indice_key, "subm")
         n = x.coords.shape[0]
         k_total = kernel_size[0] * kernel_size[1] * kernel_size[2]
         if k_total == 1:
@@ -140,13 +141,12 @@ def strided_kernel_map(x: SparseTensor, kernel_size, stride, padding, dilation,
     cache_key = (x._token, "conv", tuple(kernel_size), tuple(stride), tuple(padding), tuple(dilation))
     rec = x._cache.get(cache_key)
     if rec is None:
-        _check_key(x, indice_key, "conv", cache_key)
+        _check_key(x, indice_key, "conv")
         out_coords, nbr = ops.conv_map(x.coords.contiguous(), list(x.spatial_shape), x.batch_size,
                                        list(kernel_size), list(stride), list(padding), list(dilation),
                                        list(out_shape))
-        rec = _ConvRecord(KernelMap(nbr, x.coords.shape[0]), tuple(kernel_size), x.coords, x.spatial_shape,
-                          x._token, new_coord_token(), out_shape)
-        rec.out_coords = out_coords
+        rec = _ConvRecord(KernelMap(nbr, x.coords.shape[0]), tuple(kernel_size), out_coords, x.coords,
+                          x.spatial_shape, x._token, new_coord_token(), out_shape)
         x._cache[cache_key] = rec
     if indice_key is not None:
         x._cache[("indice_key", indice_key)] = ("conv", cache_key)
