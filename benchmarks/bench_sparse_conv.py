@@ -147,10 +147,11 @@ def bench_dense(case: Case, repeats: int) -> dict | None:
     conv = torch.nn.Conv3d(case.cin, case.cout, k, stride=case.stride if not case.subm else 1,
                            padding=(k // 2) if case.subm else case.padding, bias=False)
     dense = sp.SparseTensor(case.features, case.coords, case.shape, 1, check=False).dense()
+    reps = 1 if case.cin * case.cout > 1024 else repeats  # seconds per call at 128 channels
     with torch.no_grad():
-        t = median_time(lambda: conv(dense), max(1, repeats // 2))
+        t = median_time(lambda: conv(dense), reps)
     d = dense.clone().requires_grad_(True)
-    t_fb = median_time(lambda: conv(d).sum().backward(), max(1, repeats // 2))
+    t_fb = median_time(lambda: conv(d).sum().backward(), reps, warmup=0)
     return dict(fwd_ms=t * 1e3, fwd_bwd_ms=t_fb * 1e3)
 
 
@@ -162,8 +163,9 @@ def math_prod(v):
 
 
 def bench_scatter(n: int, c: int, repeats: int) -> list[dict]:
-    coords = surface_scene((256, 256, 32), n, seed=5)
-    pts = coords.repeat(3, 1)[torch.randperm(3 * n, generator=torch.Generator().manual_seed(0))].contiguous()
+    # n points falling into n/3 voxels, shuffled, as a point cloud's voxel indices are
+    coords = surface_scene((256, 256, 32), n // 3, seed=5)
+    pts = coords.repeat(3, 1)[torch.randperm(3 * (n // 3), generator=torch.Generator().manual_seed(0))].contiguous()
     rows = []
     t_ours = median_time(lambda: sp.unique_coords(pts), repeats)
     t_ref = median_time(lambda: torch.unique(pts, dim=0, return_inverse=True, return_counts=True), repeats)
