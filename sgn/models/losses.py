@@ -109,7 +109,11 @@ def seed_semantic_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tens
 
 
 def occupancy_bce(logits: torch.Tensor, target_1_2: torch.Tensor) -> torch.Tensor:
-    """SPEC §9.5. logits [...], labels [...] (0 empty, 255 ignore, else occupied) -> mean BCE on valid voxels."""
+    """SPEC §9.5. logits [...], labels [...] (0 empty, 255 ignore, else occupied) -> mean BCE on valid voxels.
+
+    Computed from logits (``binary_cross_entropy_with_logits``); the reference applies a sigmoid
+    first and clamps log at -100, which differs only for |logit| > ~100.
+    """
     valid = target_1_2 != IGNORE
     yb = (target_1_2 != 0).to(logits.dtype)
     bce = F.binary_cross_entropy_with_logits(logits, yb, reduction="none")
