@@ -39,6 +39,13 @@ class SGN(nn.Module):
     Outputs: ``ssc_logits [B, K, X, Y, Z]`` (1:1 grid), ``occ_logits [B, Xf, Yf, Zf]`` (SVPN),
     ``guidance [B, 8, Xf, Yf, Zf]``, ``seed_logits [N_s, K]``, ``seed_coords [N_s, 4]`` int32
     (b, x, y, z) on the feature grid, and in training ``geo_logits [B, Xf, Yf, Zf]``.
+
+    Degenerate inputs (deterministic): a sample without points (or none inside the volume)
+    gives an all-zero SVPN grid; a sample with fewer than ``min_seeds`` seeds (e.g. zero) uses
+    every feature voxel as a seed, as does one whose every voxel is a seed; any image size of
+    at least 16x16 works (the stride-16 map has ceil(H/16) x ceil(W/16) cells, so every in-view
+    pixel has a cell: 370x1220 -> 24x77); NaN/inf in ``points`` or ``img`` raise ``ValueError``
+    (``check_inputs=False`` skips that check and its one host sync).
     """
 
     def __init__(self, num_classes: int, grid_size: Sequence[int], voxel_size: float, origin: Sequence[float],
