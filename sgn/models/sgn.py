@@ -114,11 +114,15 @@ class SGN(nn.Module):
         if batch["points_batch"].shape != pts.shape[:1]:
             raise ValueError(f"batch['points_batch'] must be [P] = [{pts.shape[0]}], got {tuple(batch['points_batch'].shape)}")
         # one reduction and one host sync for the whole check, not one per tensor
-        bad = torch.stack([~torch.isfinite(pts).all(), ~torch.isfinite(img).all()]).tolist()
+        pb = batch["points_batch"]
+        bad = torch.stack([~torch.isfinite(pts).all(), ~torch.isfinite(img).all(),
+                           ((pb < 0) | (pb >= img.shape[0])).any()]).tolist()
         if bad[0]:
             raise ValueError("batch['points'] contains NaN or inf")
         if bad[1]:
             raise ValueError("batch['img'] contains NaN or inf")
+        if bad[2]:
+            raise ValueError(f"batch['points_batch'] has sample indices outside [0, {img.shape[0]})")
 
     # ------------------------------------------------------------------ stages
     def encode_images(self, img: torch.Tensor) -> torch.Tensor:

@@ -189,6 +189,8 @@ def test_bad_inputs_are_rejected_with_clear_errors(model, tiny_cfg):
         model(dict(batch, img=batch["img"][0]))
     with pytest.raises(ValueError, match="at least 16x16"):
         model(dict(batch, img=batch["img"][..., :8, :8]))
+    with pytest.raises(ValueError, match="outside"):
+        model(dict(batch, points_batch=batch["points_batch"] + 1))
     with pytest.raises(ValueError, match="proj_uv"):
         model(dict(batch, proj_uv=batch["proj_uv"][:, :, :10]))
 
