@@ -90,6 +90,22 @@ def all_reduce_sum(t: torch.Tensor, info: DistInfo) -> torch.Tensor:
     return work.to(t.device)
 
 
+def broadcast_buffers(model: torch.nn.Module, info: DistInfo) -> None:
+    """Copy rank 0's buffers (BatchNorm running statistics) to every process.
+
+    DDP syncs buffers at the start of each forward, so after the last training step
+    every rank holds its own running statistics; evaluating with them would score a
+    model other than the one rank 0 saves.
+    """
+    if not info.distributed:
+        return
+    for buf in model.buffers():
+        work = buf.data.to(info.device)
+        dist.broadcast(work, src=0)
+        if work is not buf.data:
+            buf.data.copy_(work)
+
+
 def all_reduce_metric(metric: SSCMetric, info: DistInfo) -> SSCMetric:
     """Sum the integer confusion matrices of all processes into ``metric`` (in place)."""
     if info.distributed:

@@ -29,7 +29,8 @@ from sgn.cli import SGNUserError
 from sgn.engine import checkpoint as ckpt_io
 from sgn.engine.common import (check_checkpoint_fits, load_config, prepare_config, seed_everything,
                                to_device, worker_init_fn)
-from sgn.engine.distributed import DistInfo, ShardedSampler, all_reduce_mean_dict, barrier, init_distributed
+from sgn.engine.distributed import (DistInfo, ShardedSampler, all_reduce_mean_dict, barrier, broadcast_buffers,
+                                   init_distributed)
 from sgn.engine.optim import build_optimizer, build_scheduler, trainable_parameters
 
 log = logging.getLogger(__name__)
@@ -77,6 +78,34 @@ def _autocast(info: DistInfo, amp: Any):
         return contextlib.nullcontext()
     dtype = torch.bfloat16 if str(amp).lower() == "bf16" else torch.float16
     return torch.autocast(device_type="cuda", dtype=dtype)
+
+
+def wrap_model(model: torch.nn.Module, info: DistInfo, find_unused_parameters: bool = True) -> torch.nn.Module:
+    """DistributedDataParallel around ``model`` in a multi-process run, else ``model`` itself."""
+    if not info.distributed:
+        return model
+    return torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[info.device.index] if info.device.type == "cuda" else None,
+        find_unused_parameters=find_unused_parameters)
+
+
+def forward_backward(ddp_model: torch.nn.Module, model: torch.nn.Module, batch: Mapping[str, Any],
+                     info: DistInfo, amp: Any = False, scaler: Any = None
+                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """One forward and backward pass; gradients land in ``model``'s parameters.
+
+    The forward runs through the DDP wrapper (so backward averages gradients over
+    processes); the loss is the model's own ``loss`` (sum of its terms).
+    """
+    with _autocast(info, amp):
+        out = ddp_model(batch)
+        losses = model.loss(out, batch)
+    total = sum(losses.values())
+    if scaler is not None:
+        scaler.scale(total).backward()
+    else:
+        total.backward()
+    return total, losses
 
 
 class JsonlLogger:
@@ -176,11 +205,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
         if info.is_main:
             log.info("resumed from %s at epoch %d, iteration %d", path, epoch, global_iter)
 
-    ddp_model: torch.nn.Module = model
-    if info.distributed:
-        ddp_model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[info.device.index] if info.device.type == "cuda" else None,
-            find_unused_parameters=bool(tcfg["find_unused_parameters"]))
+    ddp_model = wrap_model(model, info, bool(tcfg["find_unused_parameters"]))
     clip_params = [p for _, p in trainable_parameters(model)]
 
     logger = JsonlLogger(work_dir, enabled=info.is_main)
@@ -216,21 +241,15 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
             t_iter = time.time()
             for batch in loader:
                 batch = to_device(batch, info.device)
-                with _autocast(info, amp):
-                    out = ddp_model(batch)
-                    losses = model.loss(out, batch)
-                total = sum(losses.values())
                 optimizer.zero_grad(set_to_none=True)
+                total, losses = forward_backward(ddp_model, model, batch, info, amp, scaler)
                 if scaler is not None:
-                    scaler.scale(total).backward()
                     scaler.unscale_(optimizer)
-                else:
-                    total.backward()
                 clip = float(tcfg["grad_clip"] or 0)
                 if clip > 0:
-                    gnorm = float(torch.nn.utils.clip_grad_norm_(clip_params, clip))
+                    gnorm: float | None = float(torch.nn.utils.clip_grad_norm_(clip_params, clip))
                 else:
-                    gnorm = float("nan")
+                    gnorm = None
                 lr = float(optimizer.param_groups[0]["lr"])
                 if scaler is not None:
                     scaler.step(optimizer)
@@ -268,6 +287,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 break
             epoch += 1
             iter_in_epoch = 0
+            broadcast_buffers(model, info)
             if val_set is not None and val_every > 0 and (epoch % val_every == 0 or epoch == epochs):
                 last_val = evaluate_model(model, cfg, val_set, info, progress=progress,
                                           num_workers=int(tcfg["num_workers"]))

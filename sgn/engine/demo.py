@@ -1,0 +1,150 @@
+"""``sgn demo``: the whole pipeline on synthetic data, on a CPU, in a few minutes.
+
+1. writes a small synthetic dataset in the SemanticKITTI layout (train sequence 00,
+   held-out validation sequence 08, different scenes);
+2. trains ``configs/sgn_tiny.yaml`` on it with a progress bar;
+3. evaluates the trained model on the held-out frames and prints the metric table;
+4. writes benchmark ``.label`` predictions for them and a render of one scene next
+   to its ground truth;
+5. says where everything is and which ``sgn`` commands repeat each step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sgn.cli import SGNUserError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sgn_tiny.yaml"
+
+# (preset, train frames, val frames, epochs): 5 frames per labelled keyframe.
+BUDGETS: dict[str, tuple[str, int, int, int]] = {
+    "default": ("small", 60, 20, 15),   # 12 train / 4 held-out keyframes, 180 iterations
+    "quick": ("tiny", 10, 5, 2),        # 2 / 1 keyframes, 4 iterations (tests, smoke runs)
+}
+
+
+def _make_data(root: Path, preset: str, train_frames: int, val_frames: int, seed: int) -> None:
+    from tqdm import tqdm
+
+    from sgn.data import make_synthetic_dataset
+
+    with tqdm(total=train_frames + val_frames, desc="synthetic data", unit="frame", dynamic_ncols=True) as bar:
+        def tick(_: int) -> None:
+            bar.update(1)
+
+        make_synthetic_dataset(root, sequences=("00",), frames=train_frames, seed=seed, preset=preset, progress=tick)
+        make_synthetic_dataset(root, sequences=("08",), frames=val_frames, seed=seed, preset=preset, progress=tick)
+
+
+def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path | None = None,
+         epochs: int | None = None, device: str = "cpu", seed: int = 0) -> dict[str, Any]:
+    """Run the demo into ``out``; returns paths and metrics."""
+    from sgn.data import build_dataset, synthetic_data_config
+    from sgn.engine.common import load_config, prepare_config
+    from sgn.engine.distributed import init_distributed
+    from sgn.engine.evaluate import evaluate_model, load_trained_model, write_metrics
+    from sgn.engine.predict import predict, prediction_path
+    from sgn.engine.train import train
+    from sgn.metrics import format_table
+
+    t0 = time.time()
+    config_path = Path(config) if config else DEFAULT_CONFIG
+    if not config_path.is_file():
+        raise FileNotFoundError(f"demo config not found: {config_path} (pass --config configs/sgn_tiny.yaml)")
+    out = Path(out)
+    preset, train_frames, val_frames, default_epochs = BUDGETS["quick" if quick else "default"]
+    data_root = out / "data"
+    stamp = {"preset": preset, "train_frames": train_frames, "val_frames": val_frames, "seed": seed}
+    stamp_file = data_root / "demo.yaml"
+    if not (stamp_file.is_file() and yaml.safe_load(stamp_file.read_text()) == stamp):
+        print(f"[1/4] writing synthetic data to {data_root}")
+        _make_data(data_root, preset, train_frames, val_frames, seed)
+        stamp_file.write_text(yaml.safe_dump(stamp))
+    else:
+        print(f"[1/4] reusing the synthetic data in {data_root}")
+    t_data = time.time() - t0
+
+    cfg = load_config(config_path)
+    cfg["name"] = f"{cfg.get('name', 'sgn_tiny')}_demo"
+    frames = cfg.get("data", {}).get("frames", [0])
+    cfg["data"] = synthetic_data_config(data_root, preset, frames=frames)
+    cfg.setdefault("train", {}).update(epochs=int(epochs or default_epochs), batch_size=1, val_every=0,
+                                       num_workers=0, seed=seed)
+    cfg["train"]["warmup_iters"] = min(int(cfg["train"].get("warmup_iters", 10)), 10)
+    cfg = prepare_config(cfg, sections=("data", "model", "train"))
+    work_dir = out / "work_dir"
+    config_file = out / "sgn_tiny_demo.yaml"
+    out.mkdir(parents=True, exist_ok=True)
+    config_file.write_text(yaml.safe_dump(cfg, sort_keys=False))
+
+    print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs)")
+    t1 = time.time()
+    if (work_dir / "last.pth").exists():
+        (work_dir / "last.pth").unlink()
+    log_file = work_dir / "log.jsonl"
+    if log_file.exists():
+        log_file.unlink()
+    summary = train(cfg, work_dir, device=device, progress=True)
+    t_train = time.time() - t1
+    checkpoint = work_dir / "last.pth"
+
+    print("[3/4] evaluating on the held-out synthetic frames (sequence 08)")
+    info = init_distributed(device)
+    val_set = build_dataset(cfg["data"], "val")
+    model = load_trained_model(cfg, checkpoint, info.device)
+    metrics = evaluate_model(model, cfg, val_set, info, progress=True)
+    metrics_file = write_metrics(out / "metrics.json", metrics, split="val", checkpoint=str(checkpoint),
+                                 config=str(config_file))
+    table = format_table(metrics, title=f"{cfg['name']}: held-out synthetic frames, {len(val_set)} samples")
+    print(table)
+
+    print("[4/4] writing predictions and a render")
+    pred_dir = out / "predictions"
+    predict(model, cfg, val_set, pred_dir, info, render=1, progress=True)
+    seq, fid = val_set.samples[0]
+    render = pred_dir / "renders" / f"{seq}_{fid}.png"
+    total = time.time() - t0
+    print()
+    print(f"done in {total / 60:.1f} min (data {t_data:.0f} s, training {t_train:.0f} s "
+          f"for {summary['global_iter']} iterations)")
+    print(f"  data          {data_root}")
+    print(f"  config        {config_file}")
+    print(f"  checkpoint    {checkpoint}")
+    print(f"  training log  {log_file}")
+    print(f"  metrics       {metrics_file}")
+    print(f"  predictions   {pred_dir / 'sequences'}  (e.g. {prediction_path(pred_dir, seq, fid)})")
+    print(f"  render        {render}  (prediction above, ground truth below)")
+    print("repeat a step:")
+    print(f"  sgn eval --config {config_file} --checkpoint {checkpoint}")
+    print(f"  sgn eval --data-root {data_root} --predictions {pred_dir} --config {config_file}")
+    print(f"  sgn render {prediction_path(pred_dir, seq, fid)} --out scene.png")
+    return {"metrics": metrics, "table": table, "seconds": total, "train_seconds": t_train,
+            "iterations": summary["global_iter"], "checkpoint": checkpoint, "metrics_file": metrics_file,
+            "predictions": pred_dir, "render": render, "config": config_file, "data_root": data_root}
+
+
+# ------------------------------------------------------------------------- command line
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="demo_out", help="folder for everything the demo writes (default demo_out)")
+    parser.add_argument("--quick", action="store_true", help="a much smaller run (seconds; for smoke tests)")
+    parser.add_argument("--config", default=None, help=f"model config (default {DEFAULT_CONFIG.name})")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: 15, quick: 2)")
+    parser.add_argument("--device", default="cpu", help="cpu (default) | cuda | auto")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.epochs is not None and args.epochs < 1:
+        raise SGNUserError("--epochs must be at least 1")
+    demo(args.out, quick=args.quick, config=args.config, epochs=args.epochs, device=args.device, seed=args.seed)
+    return 0

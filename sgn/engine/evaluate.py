@@ -1,0 +1,194 @@
+"""``sgn eval``: SSC metrics of a checkpoint, or of ``.label`` predictions already on disk.
+
+With ``--checkpoint`` the model predicts every sample of the split (sharded over
+``torchrun`` processes; the integer confusion matrices are summed across them).
+With ``--predictions P`` no model runs: ``P/sequences/XX/predictions/NNNNNN.label``
+(raw benchmark ids, as ``sgn predict`` writes and the benchmark expects) is read for
+every ground-truth frame of the split and mapped back through the learning map, as
+the official SemanticKITTI evaluation does. Both print the per-class table at the
+12.8 / 25.6 / 51.2 m ranges and write JSON with ``iou``, ``precision``, ``recall``,
+``miou`` and ``per_class_iou`` (fractions, 51.2 m) at the top level and every range
+under ``ranges``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from sgn.cli import SGNUserError
+from sgn.engine.common import class_table, to_device
+from sgn.engine.distributed import DistInfo, ShardedSampler, all_reduce_metric
+from sgn.metrics import SSCMetric, format_table
+
+log = logging.getLogger(__name__)
+
+
+def make_metric(cfg: Mapping[str, Any]) -> SSCMetric:
+    data = cfg["data"]
+    table = class_table(data["dataset"])
+    return SSCMetric(int(data["num_classes"]), table.names, grid_size=data["grid_size"],
+                     voxel_size=float(data["voxel_size"]))
+
+
+@torch.no_grad()
+def evaluate_model(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, info: DistInfo,
+                   progress: bool = True, num_workers: int = 0, batch_size: int = 1) -> dict[str, Any]:
+    """Metrics of ``model`` on ``dataset`` (every sample once over all processes)."""
+    from torch.utils.data import DataLoader
+
+    from sgn.data import collate
+
+    if not getattr(dataset, "with_labels", True):
+        raise SGNUserError(f"split {getattr(dataset, 'split', '?')!r} has no labels to evaluate against")
+    was_training = model.training
+    model.eval()
+    metric = make_metric(cfg)
+    sampler = ShardedSampler(len(dataset), info.rank, info.world_size, shuffle=False, pad=False)
+    loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
+                        collate_fn=collate)
+    it = loader
+    if progress and info.is_main:
+        from tqdm import tqdm
+        it = tqdm(loader, desc="evaluate", dynamic_ncols=True, leave=False)
+    for batch in it:
+        batch = to_device(batch, info.device)
+        out = model(batch)
+        pred = out["ssc_logits"].argmax(1)
+        metric.update(pred, batch["target_1_1"])
+    all_reduce_metric(metric, info)
+    model.train(was_training)
+    return metric.compute()
+
+
+def evaluate_predictions(pred_root: str | Path, data_cfg: Mapping[str, Any], split: str,
+                         progress: bool = True) -> dict[str, Any]:
+    """Metrics of benchmark ``.label`` files under ``pred_root`` against the split's labels."""
+    from sgn.data import build_dataset
+    from sgn.data import io as data_io
+
+    pred_root = Path(pred_root)
+    if not pred_root.is_dir():
+        raise FileNotFoundError(f"predictions folder not found: {pred_root}")
+    dataset = build_dataset(dict(data_cfg), split)
+    if not dataset.with_labels:
+        raise SGNUserError(f"split {split!r} has no labels to evaluate against")
+    table = dataset.classes
+    lut = table.learning_lut().astype(np.int64)
+    known = np.zeros(65536, dtype=bool)
+    known[table.known_raw_ids()] = True
+    grid = dataset.grid_size
+    paths = [pred_root / "sequences" / seq / "predictions" / f"{fid}.label" for seq, fid in dataset.samples]
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"{len(missing)} of {len(paths)} prediction files missing, e.g. {missing[0]}")
+    metric = SSCMetric(table.num_classes, table.names, grid_size=grid, voxel_size=dataset.voxel_size)
+    items = list(zip(dataset.samples, paths))
+    if progress:
+        from tqdm import tqdm
+        items = tqdm(items, desc="evaluate", dynamic_ncols=True, leave=False)
+    for (seq, fid), path in items:
+        raw = data_io.read_voxel_label(path, grid).astype(np.int64)
+        if not known[raw].all():
+            bad = np.unique(raw[~known[raw]])[:5].tolist()
+            raise SGNUserError(f"{path}: raw label ids {bad} are not in the {table.dataset} learning map")
+        pred = lut[raw]
+        # Raw ids the learning map sends to "unlabeled" count as empty, as in the official evaluation.
+        pred[pred == 255] = 0
+        gt, _ = dataset.load_targets(seq, fid)
+        metric.update(torch.from_numpy(pred), torch.from_numpy(gt.astype(np.int64)))
+    return metric.compute()
+
+
+def write_metrics(path: str | Path, metrics: Mapping[str, Any], **info: Any) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from sgn.data.io import write_text_atomic
+    write_text_atomic(path, json.dumps({**metrics, **info}, indent=2) + "\n")
+    return path
+
+
+def load_trained_model(cfg: Mapping[str, Any], checkpoint: str | Path, device: torch.device) -> torch.nn.Module:
+    """``build_model(cfg)`` with the checkpoint's weights, in eval mode on ``device``."""
+    from sgn.engine import checkpoint as ckpt_io
+    from sgn.engine.common import check_checkpoint_fits
+    from sgn.models import build_model
+
+    state = ckpt_io.load_checkpoint(checkpoint, map_location="cpu")
+    check_checkpoint_fits(state, cfg, checkpoint)
+    model = build_model(dict(cfg))
+    ckpt_io.load_model_weights(model, state, checkpoint)
+    return model.to(device).eval()
+
+
+# ------------------------------------------------------------------------- command line
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default=None, help="YAML config (needed with --checkpoint)")
+    parser.add_argument("--checkpoint", default=None, help="model checkpoint to evaluate")
+    parser.add_argument("--predictions", default=None, metavar="P",
+                        help="evaluate P/sequences/XX/predictions/NNNNNN.label instead of a model")
+    parser.add_argument("--data-root", default=None, help="dataset root (overrides data.root)")
+    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360"],
+                        help="dataset layout for --predictions without --config")
+    parser.add_argument("--split", default="val", help="split to evaluate (default: val)")
+    parser.add_argument("--out", default=None, help="write the metrics as JSON here")
+    parser.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    parser.add_argument("--batch-size", type=int, default=1)
+    parser.add_argument("--num-workers", type=int, default=2)
+    parser.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override config values")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sgn.engine.common import load_config, prepare_config
+    from sgn.engine.distributed import cleanup_distributed, init_distributed
+
+    if (args.checkpoint is None) == (args.predictions is None):
+        raise SGNUserError("give either --checkpoint (with --config) or --predictions")
+    if args.predictions is not None:
+        if args.config:
+            cfg = prepare_config(load_config(args.config, args.overrides), args.data_root, sections=("data",))
+            data_cfg = cfg["data"]
+        else:
+            if args.data_root is None:
+                raise SGNUserError("--predictions needs --data-root (or a --config naming data.root)")
+            if not Path(args.data_root).exists():
+                raise FileNotFoundError(f"data root not found: {args.data_root}")
+            data_cfg = {"dataset": args.dataset, "root": args.data_root}
+            if args.dataset == "kitti360":
+                data_cfg["grid_size"] = [256, 256, 32]
+        metrics = evaluate_predictions(args.predictions, data_cfg, args.split, progress=not args.no_progress)
+        source = {"predictions": str(args.predictions)}
+        title = f"{args.predictions} on {args.split}"
+        is_main = True
+    else:
+        if not args.config:
+            raise SGNUserError("--checkpoint needs --config")
+        cfg = prepare_config(load_config(args.config, args.overrides), args.data_root)
+        from sgn.data import build_dataset
+
+        info = init_distributed(args.device)
+        try:
+            model = load_trained_model(cfg, args.checkpoint, info.device)
+            dataset = build_dataset(cfg["data"], args.split)
+            metrics = evaluate_model(model, cfg, dataset, info, progress=not args.no_progress,
+                                     num_workers=args.num_workers, batch_size=args.batch_size)
+        finally:
+            cleanup_distributed()
+        source = {"checkpoint": str(args.checkpoint), "config": cfg.get("name")}
+        title = f"{cfg.get('name')} ({args.checkpoint}) on {args.split}"
+        is_main = info.is_main
+    if is_main:
+        print(format_table(metrics, title=title))
+        if args.out:
+            path = write_metrics(args.out, metrics, split=args.split, **source)
+            print(f"wrote {path}")
+    return 0

@@ -1,0 +1,81 @@
+"""Bad input to every subcommand gives a one-line error (exit code 1), not a traceback."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from sgn.cli import main
+from sgn.engine.checkpoint import save_checkpoint
+
+from .conftest import tiny_config, write_config
+
+
+def _error(capsys, argv):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"sgn {argv[0]}: error:"), err
+    return err
+
+
+@pytest.fixture()
+def files(synthetic_root, tmp_path):
+    cfg = tiny_config(synthetic_root, epochs=1)
+    good = write_config(cfg, tmp_path / "good.yaml")
+    no_lr = tiny_config(synthetic_root)
+    del no_lr["train"]["lr"]
+    no_model = tiny_config(synthetic_root)
+    del no_model["model"]
+    bad_root = tiny_config(synthetic_root)
+    bad_root["data"]["root"] = str(tmp_path / "nowhere")
+    corrupt = tmp_path / "corrupt.pth"
+    corrupt.write_bytes(b"\x00garbage" * 100)
+    # a checkpoint of a 19-class (KITTI-360) run
+    k19 = tmp_path / "k19.pth"
+    save_checkpoint(k19, {"model": {"w": torch.zeros(1)}, "config": {"data": {"num_classes": 19}}})
+    return {"good": good, "no_lr": write_config(no_lr, tmp_path / "no_lr.yaml"),
+            "no_model": write_config(no_model, tmp_path / "no_model.yaml"),
+            "bad_root": write_config(bad_root, tmp_path / "bad_root.yaml"),
+            "corrupt": corrupt, "k19": k19, "tmp": tmp_path}
+
+
+def test_train_errors(files, capsys):
+    assert "missing key 'train.lr'" in _error(capsys, ["train", "--config", str(files["no_lr"])])
+    assert "missing key 'model'" in _error(capsys, ["train", "--config", str(files["no_model"])])
+    assert "data root not found" in _error(capsys, ["train", "--config", str(files["bad_root"])])
+    assert "data root not found" in _error(capsys, ["train", "--config", str(files["good"]),
+                                                    "--data-root", str(files["tmp"] / "missing")])
+    assert "config not found" in _error(capsys, ["train", "--config", str(files["tmp"] / "none.yaml")])
+    work = files["tmp"] / "work"
+    work.mkdir()
+    (work / "last.pth").write_bytes(b"junk")
+    assert "corrupt" in _error(capsys, ["train", "--config", str(files["good"]), "--work-dir", str(work),
+                                        "--resume", "--no-progress"])
+
+
+def test_eval_errors(files, capsys):
+    base = ["eval", "--config", str(files["good"]), "--no-progress"]
+    assert "corrupt" in _error(capsys, base + ["--checkpoint", str(files["corrupt"])])
+    assert "19 classes" in _error(capsys, base + ["--checkpoint", str(files["k19"])])
+    assert "checkpoint not found" in _error(capsys, base + ["--checkpoint", str(files["tmp"] / "x.pth")])
+    assert "missing key 'model'" in _error(capsys, ["eval", "--config", str(files["no_model"]),
+                                                    "--checkpoint", str(files["corrupt"])])
+    assert "data root not found" in _error(capsys, ["eval", "--predictions", str(files["tmp"]),
+                                                    "--data-root", str(files["tmp"] / "missing")])
+    assert "either --checkpoint" in _error(capsys, ["eval", "--config", str(files["good"])])
+
+
+def test_predict_errors(files, capsys):
+    base = ["predict", "--config", str(files["good"]), "--out", str(files["tmp"] / "p"), "--no-progress"]
+    assert "corrupt" in _error(capsys, base + ["--checkpoint", str(files["corrupt"])])
+    assert "19 classes" in _error(capsys, base + ["--checkpoint", str(files["k19"])])
+    assert "data root not found" in _error(capsys, ["predict", "--config", str(files["bad_root"]), "--out", "p",
+                                                    "--checkpoint", str(files["corrupt"])])
+
+
+def test_render_and_demo_errors(files, capsys):
+    assert "no such file" in _error(capsys, ["render", str(files["tmp"] / "x.label"), "--out", "x.png"])
+    assert "demo config not found" in _error(capsys, ["demo", "--quick", "--out", str(files["tmp"] / "d"),
+                                                      "--config", str(files["tmp"] / "none.yaml")])

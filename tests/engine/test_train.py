@@ -1,0 +1,54 @@
+"""The training loop on sgn_tiny and real synthetic data: loss, overfitting, exact resume."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from sgn.engine.common import prepare_config
+from sgn.engine.train import train
+
+from .conftest import tiny_config
+
+
+def _losses(work_dir):
+    return [json.loads(line) for line in (work_dir / "log.jsonl").read_text().splitlines()
+            if json.loads(line)["type"] == "train"]
+
+
+def test_training_loss_goes_down(synthetic_root, tmp_path):
+    cfg = prepare_config(tiny_config(synthetic_root, epochs=12, lr=5e-3, min_lr_ratio=1.0))
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["global_iter"] == 24
+    loss = [r["loss"] for r in _losses(tmp_path / "run")]
+    assert all(torch.isfinite(torch.tensor(loss)))
+    first, last = sum(loss[:4]) / 4, sum(loss[-4:]) / 4
+    assert last < 0.85 * first, loss
+    assert (tmp_path / "run" / "last.pth").is_file()
+
+
+def test_resume_after_interruption_gives_the_same_losses(synthetic_root, tmp_path):
+    # 2 epochs x 2 iterations; interrupted after 3 iterations = in the middle of epoch 2.
+    cfg = prepare_config(tiny_config(synthetic_root, epochs=2, lr=5e-3, warmup_iters=3))
+    train(cfg, tmp_path / "full", progress=False)
+    stopped = train(cfg, tmp_path / "resumed", progress=False, max_iters=3)
+    assert stopped["stopped"] and stopped["global_iter"] == 3
+    state = torch.load(tmp_path / "resumed" / "last.pth", weights_only=False)
+    assert (state["epoch"], state["iter_in_epoch"]) == (1, 1)
+    train(cfg, tmp_path / "resumed", progress=False, resume="auto")
+    full = [(r["global_iter"], r["loss"], r["lr"]) for r in _losses(tmp_path / "full")]
+    resumed = [(r["global_iter"], r["loss"], r["lr"]) for r in _losses(tmp_path / "resumed")]
+    assert [r[0] for r in resumed] == [1, 2, 3, 4]
+    assert resumed == full  # bit-for-bit on CPU
+    a = torch.load(tmp_path / "full" / "last.pth", weights_only=False)["model"]
+    b = torch.load(tmp_path / "resumed" / "last.pth", weights_only=False)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_overfitting_two_frames_reaches_completion_iou_08(synthetic_root, tmp_path):
+    cfg = tiny_config(synthetic_root, epochs=150, lr=5e-3, min_lr_ratio=1.0, val_every=150)
+    cfg["data"]["splits"] = {"val": ["00"]}  # evaluate on the two training frames
+    summary = train(prepare_config(cfg), tmp_path / "overfit", progress=False)
+    assert summary["val"]["num_samples"] == 2
+    assert summary["val"]["iou"] > 0.8, summary["val"]
