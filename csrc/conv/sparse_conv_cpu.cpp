@@ -100,6 +100,17 @@ template <typename scalar_t>
 void forward_gemm(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr, scalar_t* out,
                   int64_t n_out, int64_t K, int64_t cin, int64_t cout, int64_t centre, bool reverse) {
   using acc_t = at::opmath_type<scalar_t>;
+  if (K == 1 && centre == 0) {  // a 1x1x1 submanifold conv is one GEMM, in big row blocks
+    constexpr int64_t kRows = 4096;
+    run_chunks((n_out + kRows - 1) / kRows, [&](int64_t blk) {
+      const int64_t r0 = blk * kRows, nr = std::min(kRows, n_out - r0);
+      mm_into(x + r0 * cin, nr, cin, w, cout, out + r0 * cout);
+      if (bias)
+        for (int64_t r = 0; r < nr; ++r)
+          for (int64_t c = 0; c < cout; ++c) out[(r0 + r) * cout + c] += bias[c];
+    });
+    return;
+  }
   const int64_t n_tiles = (n_out + kTileRows - 1) / kTileRows;
   run_chunks(n_tiles, [&](int64_t tile) {
     thread_local std::vector<scalar_t> gbuf, rbuf;

@@ -37,6 +37,7 @@ SUBM_CASES = [
     (2, (10, 9, 6), 16, 16, 3, 1, 0.25),   # the fused small-channel path
     (1, (8, 8, 8), 40, 64, 3, 2, 0.05),    # the GEMM path
     (2, (6, 6, 6), 8, 8, 7, 1, 0.3),
+    (2, (9, 7, 6), 40, 48, 1, 1, 0.4),     # 1x1x1 on the GEMM path: one GEMM per row block
 ]
 
 
