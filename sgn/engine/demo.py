@@ -77,6 +77,7 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     cfg["name"] = f"{cfg.get('name', 'sgn_tiny')}_demo"
     frames = cfg.get("data", {}).get("frames", [0])
     cfg["data"] = synthetic_data_config(data_root, preset, frames=frames)
+    cfg["data"]["splits"] = {"train": ["00"], "val": ["08"]}
     cfg.setdefault("train", {}).update(epochs=int(epochs or default_epochs), batch_size=1, val_every=0,
                                        num_workers=0, seed=seed)
     cfg["train"]["warmup_iters"] = min(int(cfg["train"].get("warmup_iters", 10)), 10)
