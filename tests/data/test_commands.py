@@ -114,3 +114,17 @@ def test_interrupted_prepare_labels_leaves_no_partial_file_and_resumes(tiny_root
     monkeypatch.setattr(labels_mod, "downsample_labels", real)
     assert main(args) == 0
     assert {p.name: p.read_bytes() for p in labels.iterdir()} == ref
+
+
+def test_worker_processes_give_the_same_files(tiny_root):
+    base = tiny_root / "dataset"
+    labels = base / "labels" / "00"
+    ref = {p.name: p.read_bytes() for p in labels.iterdir()}
+    shutil.rmtree(labels)
+    assert main(["prepare-labels", "--root", str(tiny_root), "--grid-size", "64", "64", "8", "--workers", "2"]) == 0
+    assert {p.name: p.read_bytes() for p in labels.iterdir()} == ref
+    assert main(["depth", "--root", str(tiny_root), "--method", "convert", "--lidar-dir", "par", "--workers", "2"]) == 0
+    for f in ("000000", "000001"):
+        a = (base / "par" / "sequences" / "00" / f"{f}.bin").read_bytes()
+        assert a == (base / "sequences_msnet3d_lidar" / "sequences" / "00" / f"{f}.bin").read_bytes()
+    assert main(["depth", "--root", str(tiny_root), "--method", "convert", "--workers", "0"]) == 1

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sgn.data.commands.parallel import map_with_progress
+
 log = logging.getLogger("sgn.depth")
 
 
@@ -30,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-disparity", type=int, default=192)
     parser.add_argument("--max-z", type=float, default=80.0, help="keep points with z < MAX_Z (SPEC §6.1)")
     parser.add_argument("--force", action="store_true", help="rewrite files that exist")
+    parser.add_argument("--workers", type=int, default=1, help="frames processed in parallel (processes)")
 
 
 def _sequences(root: Path, dataset: str, wanted: list[str] | None) -> tuple[Path, list[str]]:
@@ -80,12 +83,34 @@ def _frame_name(stem: str) -> str:
     return f"{int(stem):06d}" if stem.isdigit() else stem
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+def _one_frame(item: tuple[dict, Path, dict]) -> int:
+    """Depth (SGBM) and pseudo-lidar of one frame; 1 if written, 0 if already done."""
     from sgn.data import io
     from sgn.data.depth import depth_to_points, disparity_to_depth, sgbm_depth
 
+    job, src, opt = item
+    frame = _frame_name(src.stem)
+    dpath = job["depth_dir"] / f"{frame}.npy"
+    lpath = job["lidar_dir"] / f"{frame}.bin"
+    if opt["method"] == "sgbm":
+        if not opt["force"] and dpath.is_file() and lpath.is_file():
+            return 0
+        right = job["right"] / src.name
+        if not right.is_file():
+            raise FileNotFoundError(f"{right}: right image of {src} not found")
+        depth = sgbm_depth(io.read_image(src), io.read_image(right), job["bf"], opt["max_disparity"])
+        io.write_depth(dpath, depth)
+    else:
+        if not opt["force"] and lpath.is_file():
+            return 0
+        depth = io.read_depth(src)
+        if opt["disparity"]:
+            depth = disparity_to_depth(depth, job["bf"])
+    io.write_points(lpath, depth_to_points(depth, job["P2"], job["Tr"], opt["max_z"]))
+    return 1
+
+
+def run(args: argparse.Namespace) -> int:
     work = []
     for job in sequence_jobs(args):
         if args.method == "sgbm":
@@ -99,28 +124,11 @@ def run(args: argparse.Namespace) -> int:
         work.extend((job, s) for s in srcs)
     if not work:
         raise FileNotFoundError(f"{args.root}: no input frames found for --method {args.method}")
-    done = skipped = 0
-    for job, src in tqdm(work, unit="frame", desc=f"depth ({args.method})"):
-        frame = _frame_name(src.stem)
-        dpath = job["depth_dir"] / f"{frame}.npy"
-        lpath = job["lidar_dir"] / f"{frame}.bin"
-        if args.method == "sgbm":
-            if not args.force and dpath.is_file() and lpath.is_file():
-                skipped += 1
-                continue
-            right = job["right"] / src.name
-            if not right.is_file():
-                raise FileNotFoundError(f"{right}: right image of {src} not found")
-            depth = sgbm_depth(io.read_image(src), io.read_image(right), job["bf"], args.max_disparity)
-            io.write_depth(dpath, depth)
-        else:
-            if not args.force and lpath.is_file():
-                skipped += 1
-                continue
-            depth = io.read_depth(src)
-            if args.disparity:
-                depth = disparity_to_depth(depth, job["bf"])
-        io.write_points(lpath, depth_to_points(depth, job["P2"], job["Tr"], args.max_z))
-        done += 1
+    options = {"method": args.method, "force": args.force, "disparity": args.disparity,
+               "max_disparity": args.max_disparity, "max_z": args.max_z}
+    results = map_with_progress(_one_frame, [(job, src, options) for job, src in work], args.workers,
+                                desc=f"depth ({args.method})")
+    done = sum(results)
+    skipped = len(work) - done
     log.info("depth: %d frame(s) written, %d already done", done, skipped)
     return 0

@@ -10,6 +10,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from sgn.data.commands.parallel import map_with_progress
+
 log = logging.getLogger("sgn.prepare_labels")
 
 
@@ -23,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fail on raw label ids the learning map does not know (default); "
                              "--no-strict maps them to 255 as SPEC §1.3 does")
     parser.add_argument("--force", action="store_true", help="rewrite files that exist")
+    parser.add_argument("--workers", type=int, default=1, help="files processed in parallel (processes)")
 
 
 def find_jobs(root: Path, dataset: str, labels_dir: str | None, sequences: list[str] | None) -> list[tuple[Path, Path, str]]:
@@ -46,44 +49,46 @@ def find_jobs(root: Path, dataset: str, labels_dir: str | None, sequences: list[
     return [(seq_root / n / "voxels", out_root / n, n) for n in names]
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+def _one_file(item: tuple[Path, Path, dict]) -> int:
+    """Write the missing ``_1_1`` / ``_1_2`` files of one frame; 1 if anything was written."""
     from sgn.data import io
     from sgn.data.classes import get_class_table
     from sgn.data.labels import downsample_labels, labels_from_voxel_files
 
-    table = get_class_table(args.dataset)
+    src, out, opt = item
+    frame = src.name.split(".")[0] if src.suffix == ".label" else src.name[: -len("_1_1.npy")]
+    p11, p12 = out / f"{frame}_1_1.npy", out / f"{frame}_1_2.npy"
+    force, grid = opt["force"], opt["grid"]
+    if not force and p11.is_file() and p12.is_file():
+        return 0
+    if src.suffix == ".label":
+        invalid = src.with_suffix(".invalid")
+        y1 = labels_from_voxel_files(src, invalid if invalid.is_file() else None, grid,
+                                     get_class_table(opt["dataset"]), strict=opt["strict"])
+        if force or not p11.is_file():
+            io.write_label_npy(p11, y1, full_resolution=True)
+    else:
+        y1 = io.read_label_npy(src, grid)
+    if force or not p12.is_file():
+        io.write_label_npy(p12, downsample_labels(y1), full_resolution=False)
+    return 1
+
+
+def run(args: argparse.Namespace) -> int:
     grid = tuple(args.grid_size)
     if any(g % 2 for g in grid):
         raise ValueError(f"--grid-size must be even on every axis, got {grid}")
-    half = tuple(g // 2 for g in grid)
     work = []
-    for vox, out, seq in find_jobs(args.root, args.dataset, args.labels_dir, args.sequences):
-        for label in sorted(vox.glob("*.label")):
-            work.append((label, out, seq))
+    for vox, out, _ in find_jobs(args.root, args.dataset, args.labels_dir, args.sequences):
+        work.extend((label, out) for label in sorted(vox.glob("*.label")))
         if args.dataset == "kitti360":  # SSCBench ships _1_1 files; add the missing _1_2 ones
             for p11 in sorted(out.glob("*_1_1.npy")):
                 if not (vox / (p11.name[: -len("_1_1.npy")] + ".label")).is_file():
-                    work.append((p11, out, seq))
+                    work.append((p11, out))
     if not work:
         raise FileNotFoundError(f"{args.root}: no voxel .label files found")
-    written = skipped = 0
-    for src, out, seq in tqdm(work, unit="file", desc="labels"):
-        frame = src.name.split(".")[0] if src.suffix == ".label" else src.name[: -len("_1_1.npy")]
-        p11, p12 = out / f"{frame}_1_1.npy", out / f"{frame}_1_2.npy"
-        if not args.force and p11.is_file() and p12.is_file():
-            skipped += 1
-            continue
-        if src.suffix == ".label":
-            invalid = src.with_suffix(".invalid")
-            y1 = labels_from_voxel_files(src, invalid if invalid.is_file() else None, grid, table, strict=args.strict)
-            if args.force or not p11.is_file():
-                io.write_label_npy(p11, y1, full_resolution=True)
-        else:
-            y1 = io.read_label_npy(src, grid)
-        if args.force or not p12.is_file():
-            io.write_label_npy(p12, downsample_labels(y1), full_resolution=False)
-        written += 1
-    log.info("labels: %d frame(s) written, %d already done", written, skipped)
+    opt = {"grid": grid, "dataset": args.dataset, "strict": args.strict, "force": args.force}
+    written = sum(map_with_progress(_one_file, [(src, out, opt) for src, out in work], args.workers,
+                                    desc="labels", unit="file"))
+    log.info("labels: %d frame(s) written, %d already done", written, len(work) - written)
     return 0
