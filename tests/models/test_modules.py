@@ -144,10 +144,16 @@ def test_sparse_mpac_equals_dense_on_a_fully_active_grid(B):
     torch.manual_seed(0)
     dense = MPAC(6)
     sparse = SparseMPAC.from_dense(dense)
-    x = torch.randn(B, 6, 7, 6, 8)
+    x = torch.randn(B, 6, 7, 6, 8, requires_grad=True)
     st = SparseTensor.from_dense(x, torch.ones(B, 7, 6, 8, dtype=torch.bool))
-    y = sparse(st)
-    torch.testing.assert_close(y.dense(), dense(x), rtol=1e-4, atol=1e-5)
+    y = sparse(st).dense()
+    ref = dense(x)
+    torch.testing.assert_close(y, ref, rtol=1e-4, atol=1e-5)
+    g = torch.randn_like(ref)
+    gx_sparse, gw_sparse = torch.autograd.grad(y, [x, sparse.conv_1xkx1[2].weight], g)
+    gx_dense, gw_dense = torch.autograd.grad(ref, [x, dense.conv_1xkx1[2].weight], g)
+    torch.testing.assert_close(gx_sparse, gx_dense, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(gw_sparse, gw_dense.permute(0, 2, 3, 4, 1), rtol=1e-4, atol=1e-4)
 
 
 def test_sparse_mpac_equals_masked_dense_on_active_sites():
