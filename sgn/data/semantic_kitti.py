@@ -33,10 +33,12 @@ def normalize_sequence(seq: str | int) -> str:
     return s.zfill(2) if s.isdigit() else s
 
 
-def semantic_kitti_paths(root: str | Path, seq: str) -> dict[str, Path]:
-    """The per-sequence folders of the layout (used by the writers too)."""
-    base = Path(root) / "dataset"
-    return {"base": base, "sequence": base / "sequences" / seq}
+def semantic_kitti_base(root: str | Path) -> Path:
+    """``<root>/dataset``; a root that is that folder itself (holds ``sequences/``) is accepted too."""
+    root = Path(root)
+    if not (root / "dataset").is_dir() and (root / "sequences").is_dir():
+        return root
+    return root / "dataset"
 
 
 class SemanticKITTIDataset(SSCDataset):
@@ -52,11 +54,12 @@ class SemanticKITTIDataset(SSCDataset):
     def __init__(self, root: str | Path, split: str = "train", **kwargs: Any) -> None:
         if kwargs.get("sequences") is not None:
             kwargs["sequences"] = [normalize_sequence(s) for s in kwargs["sequences"]]
+        self._base = semantic_kitti_base(root)
         super().__init__(root, split, **kwargs)
 
     @property
     def base(self) -> Path:
-        return self.root / "dataset"
+        return self._base
 
     def _seq_dir(self, seq: str) -> Path:
         return self.base / "sequences" / seq

@@ -217,3 +217,11 @@ def test_build_dataset_rejects_bad_configs(tmp_path):
         build_dataset({"dataset": "semantickitti", "root": str(tmp_path), "frames": [-3, 0]}, "train")
     with pytest.raises(FileNotFoundError, match="no semantickitti samples for split 'val'"):
         build_dataset({"dataset": "semantickitti", "root": str(tmp_path)}, "val")
+
+
+def test_root_may_point_at_the_dataset_folder_itself(synthetic_small):
+    root, cfg = synthetic_small
+    a = build_dataset(cfg, "val")
+    b = build_dataset(_cfg(root / "dataset", cfg), "val")
+    assert a.samples == b.samples
+    torch.testing.assert_close(a[0]["points"], b[0]["points"])

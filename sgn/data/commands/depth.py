@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _sequences(root: Path, dataset: str, wanted: list[str] | None) -> tuple[Path, list[str]]:
-    seq_root = root / "dataset" / "sequences" if dataset == "semantickitti" else root / "data_2d_raw"
+    from sgn.data.semantic_kitti import semantic_kitti_base
+
+    seq_root = semantic_kitti_base(root) / "sequences" if dataset == "semantickitti" else root / "data_2d_raw"
     if not seq_root.is_dir():
         raise FileNotFoundError(f"{seq_root}: folder not found (expected the {dataset} layout under {root})")
     names = sorted(p.name for p in seq_root.iterdir() if p.is_dir())
@@ -59,7 +61,7 @@ def sequence_jobs(args: argparse.Namespace) -> list[dict]:
     for seq in names:
         sdir = seq_root / seq
         if args.dataset == "semantickitti":
-            base = args.root / "dataset"
+            base = seq_root.parent
             calib = io.read_calib(sdir / "calib.txt", required=("P2", "P3", "Tr"))
             P2, Tr, bf = calib["P2"], calib["Tr"], bf_from_calib(calib["P2"], calib["P3"])
             left, right = sdir / "image_2", sdir / "image_3"

@@ -31,7 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def find_jobs(root: Path, dataset: str, labels_dir: str | None, sequences: list[str] | None) -> list[tuple[Path, Path, str]]:
     """(voxels folder, output folder, sequence) per sequence with voxel labels."""
     if dataset == "semantickitti":
-        base = root / "dataset"
+        from sgn.data.semantic_kitti import semantic_kitti_base
+
+        base = semantic_kitti_base(root)
         seq_root = base / "sequences"
         out_root = base / (labels_dir or "labels")
     else:
