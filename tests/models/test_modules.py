@@ -294,3 +294,21 @@ def test_seg_head_equals_reference_zxy_convolution_order():
     occ, guid = m(x)
     torch.testing.assert_close(occ, ref_occ, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(guid, ref_guid, rtol=1e-4, atol=1e-5)
+
+
+def test_mpac_fused_stage_equals_the_separate_convs_of_spec_8_1():
+    torch.manual_seed(2)
+    m = MPAC(5)
+    x = torch.randn(2, 5, 6, 7, 8, requires_grad=True)
+    B, n = 2, 3
+    w = torch.softmax(m.conv_mx(x).view(B, 3, n, 1, 6, 7, 8), dim=2)
+    y = x
+    for grp, convs in ((2, m.conv_1x1xk), (1, m.conv_1xkx1), (0, m.conv_kx1x1)):
+        y = sum(w[:, grp, i] * torch.relu(conv(y)) for i, conv in enumerate(convs))
+    ref = torch.relu(y + x)
+    out = m(x)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    g = torch.randn_like(ref)
+    params = [x, m.conv_1x1xk[0].weight, m.conv_1xkx1[1].bias, m.conv_kx1x1[2].weight, m.conv_mx.weight]
+    for a, b in zip(torch.autograd.grad(out, params, g), torch.autograd.grad(ref, params, g)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
