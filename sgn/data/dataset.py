@@ -127,7 +127,9 @@ class SSCDataset(torch.utils.data.Dataset):
                 missing.append(seq)
                 continue
             info = self._load_sequence_info(seq)
-            bad = [f for f in frame_ids if int(f) not in info["poses"]]
+            # SemanticKITTI poses cover every frame; KITTI-360 keyframes may lack one (SPEC §4.3 fallback)
+            needs_pose = len(self.frames) > 1 and not self._has_pose_rule()
+            bad = [f for f in frame_ids if int(f) not in info["poses"]] if needs_pose else []
             if bad:
                 raise ValueError(
                     f"{self.root}: sequence {seq} has keyframe(s) {', '.join(bad[:3])} without a pose "

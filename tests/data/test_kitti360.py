@@ -93,3 +93,16 @@ def test_prepare_labels_adds_the_missing_1_2_files(kitti360_root, tmp_path):
         y1 = io.read_label_npy(ldir / f"{f}_1_1.npy", GRID)
         np.testing.assert_array_equal(io.read_label_npy(ldir / f"{f}_1_2.npy", (8, 8, 2)), downsample_labels(y1))
     assert main(args) == 0  # everything done: nothing to rewrite
+
+
+def test_kitti360_keyframe_without_a_pose_uses_only_the_current_frame(kitti360_root, tmp_path):
+    import shutil
+
+    root = tmp_path / "k360"
+    shutil.copytree(kitti360_root, root)
+    io.write_voxel_bits(root / "data_2d_raw" / SEQ / "voxels" / "000002.bin", np.zeros(GRID, bool))
+    y = np.zeros(GRID, np.uint8)
+    io.write_label_npy(root / "preprocess" / "labels" / SEQ / "000002_1_1.npy", y, full_resolution=True)
+    ds = build_dataset(_cfg(root, frames=[0, -1, -2]), "train")
+    assert [f for _, f in ds.samples] == ["000000", "000002", "000005"]
+    assert ds[1]["meta"]["frames"] == ["000002"] * 3
