@@ -115,15 +115,14 @@ def _one_frame(item: tuple[dict, Path, dict]) -> int:
 def run(args: argparse.Namespace) -> int:
     work = []
     for job in sequence_jobs(args):
-        if args.method == "sgbm":
-            if not job["left"].is_dir():
-                raise FileNotFoundError(f"{job['left']}: left image folder not found")
-            srcs = sorted(job["left"].glob("*.png"))
-        else:
-            if not job["depth_dir"].is_dir():
-                raise FileNotFoundError(f"{job['depth_dir']}: depth folder not found (run --method sgbm, or point --depth-dir at your maps)")
-            srcs = sorted(job["depth_dir"].glob("*.npy"))
-        work.extend((job, s) for s in srcs)
+        folder = job["left"] if args.method == "sgbm" else job["depth_dir"]
+        if not folder.is_dir():
+            what = "left image folder" if args.method == "sgbm" else "depth folder (run --method sgbm, or point --depth-dir at your maps)"
+            if args.sequences:  # asked for by name: an error
+                raise FileNotFoundError(f"{folder}: {what} not found")
+            log.warning("skipping sequence %s: %s not found", job["seq"], folder)
+            continue
+        work.extend((job, s) for s in sorted(folder.glob("*.png" if args.method == "sgbm" else "*.npy")))
     if not work:
         raise FileNotFoundError(f"{args.root}: no input frames found for --method {args.method}")
     options = {"method": args.method, "force": args.force, "disparity": args.disparity,
