@@ -163,8 +163,6 @@ def run(args: argparse.Namespace) -> int:
             if not Path(args.data_root).exists():
                 raise FileNotFoundError(f"data root not found: {args.data_root}")
             data_cfg = {"dataset": args.dataset, "root": args.data_root}
-            if args.dataset == "kitti360":
-                data_cfg["grid_size"] = [256, 256, 32]
         metrics = evaluate_predictions(args.predictions, data_cfg, args.split, progress=not args.no_progress)
         source = {"predictions": str(args.predictions)}
         title = f"{args.predictions} on {args.split}"

@@ -161,18 +161,23 @@ def render_volumes(volumes: Sequence[tuple[str, np.ndarray]], colors: np.ndarray
     if not volumes:
         raise ValueError("nothing to render")
     K = len(colors)
-    views = [(title, render_bev(lab, colors), render_3d(lab, colors)) for title, lab in volumes]
+    # About 512 pixels across whatever the grid (2 px per voxel on the 256-voxel benchmark grid).
+    scale = max(1, 512 // max(np.asarray(volumes[0][1]).shape[:2]))
+    views = [(title, render_bev(lab, colors, scale=scale), render_3d(lab, colors, scale=float(scale)))
+             for title, lab in volumes]
     present = sorted(set().union(*[set(np.unique(lab).tolist()) for _, lab in volumes]) - {0, IGNORE_INDEX})
     present = [c for c in present if 0 < c < K]
     h_bev, w_bev = views[0][1].shape[:2]
     h3, w3 = views[0][2].shape[:2]
     row_h = max(h_bev, h3)
     fig_w = (w_bev + w3) / dpi + 0.6
-    fig_h = len(views) * (row_h / dpi + 0.45) + 0.9
+    per_row = max(1, int(((w_bev + w3) / dpi + 0.6) * dpi // 115))
+    legend_rows = -(-len(present) // per_row) if present else 0
+    fig_h = len(views) * (row_h / dpi + 0.45) + 0.3 + 0.2 * legend_rows
     fig = Figure(figsize=(fig_w, fig_h), dpi=dpi)
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(len(views), 2, width_ratios=[w_bev, w3], left=0.02, right=0.98,
-                            top=1 - 0.35 / fig_h, bottom=0.8 / fig_h, wspace=0.04, hspace=0.25)
+                            top=1 - 0.35 / fig_h, bottom=(0.15 + 0.2 * legend_rows) / fig_h, wspace=0.04, hspace=0.25)
     for i, (title, bev, view) in enumerate(views):
         for j, (im, sub) in enumerate(((bev, "bird's-eye view"), (view, "3D view"))):
             ax = fig.add_subplot(grid[i, j])
@@ -181,7 +186,9 @@ def render_volumes(volumes: Sequence[tuple[str, np.ndarray]], colors: np.ndarray
             ax.set_title(f"{title}: {sub}" if title else sub, fontsize=9)
     if present:
         handles = [Patch(color=np.asarray(colors[c]) / 255.0, label=class_names[c]) for c in present]
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 7), fontsize=8, frameon=False)
+        per_row = max(1, int(fig_w * dpi // 115))  # ~115 px per legend entry at fontsize 8
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), per_row), fontsize=8,
+                   frameon=False)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)

@@ -243,6 +243,11 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 batch = to_device(batch, info.device)
                 optimizer.zero_grad(set_to_none=True)
                 total, losses = forward_backward(ddp_model, model, batch, info, amp, scaler)
+                values = {k: float(v.detach()) for k, v in losses.items()}
+                values["loss"] = float(total.detach())
+                if not math.isfinite(values["loss"]) and scaler is None:
+                    terms = ", ".join(f"{k}={v:.4g}" for k, v in values.items())
+                    raise RuntimeError(f"non-finite loss at iteration {global_iter + 1} ({terms})")
                 if scaler is not None:
                     scaler.unscale_(optimizer)
                 clip = float(tcfg["grad_clip"] or 0)
@@ -260,8 +265,6 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 iter_in_epoch += 1
                 global_iter += 1
                 now = time.time()
-                values = {k: float(v.detach()) for k, v in losses.items()}
-                values["loss"] = float(total.detach())
                 if global_iter % int(tcfg["log_every"]) == 0 or iter_in_epoch == iters_per_epoch:
                     values = all_reduce_mean_dict(values, info)
                     record = {"type": "train", "epoch": epoch, "iter": iter_in_epoch, "global_iter": global_iter,
