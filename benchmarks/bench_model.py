@@ -2,12 +2,15 @@
 split by stage, for the sparse SGM and for the same model with a dense 3D-conv SGM ("dense baseline").
 
     python benchmarks/bench_model.py                 # full: real input size (370x1220, 256x256x32)
-    python benchmarks/bench_model.py --quick         # seconds: sgn_tiny only, 1 repeat
+    python benchmarks/bench_model.py --quick         # seconds: sgn_tiny only
     python benchmarks/bench_model.py --models sgn_l_semantickitti --repeats 3 --json out.json
 
-Every (model, SGM variant) runs in its own subprocess, so its peak memory is its own: on
-CPU the peak resident set size (``ru_maxrss``) minus the resident size before the first
-forward; on CUDA ``torch.cuda.max_memory_allocated``. Weights are random (latency and
+Latency: per model, one subprocess times the sparse and the dense variant alternately
+(same weights outside the SGM, hence the same seeds), so load changes on a shared machine
+hit both alike; median and minimum over ``--repeats``, per stage the median. Peak memory:
+one forward per (model, variant) in its own subprocess: on CPU the peak resident set size
+(``ru_maxrss``) minus the resident size before the forward; on CUDA
+``torch.cuda.max_memory_allocated``. Weights are random (latency and
 memory do not depend on them) except that the seed threshold is calibrated so that a
 fixed share of the feature voxels are seeds (``--seed-ratio``, default 0.10: roughly the
 occupied share of a SemanticKITTI 1:2 grid); with random weights the share would be
@@ -108,60 +111,105 @@ class StageTimer:
             self.mem[name] = torch.cuda.max_memory_allocated(self.device)
 
 
-def run_case(name: str, dense: bool, repeats: int, warmup: int, seed_ratio: float, device: str,
-             threads: int | None) -> dict:
-    if threads:
-        torch.set_num_threads(threads)
-    dev = torch.device(device)
+def _setup(name: str, variants: list[str], seed_ratio: float, dev: torch.device):
+    """The models of ``variants`` (shared weights where the layers are the same) and the batch."""
     torch.manual_seed(0)
     cfg = load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
-    model = build_model(cfg, dense_sgm=dense).to(dev).eval()
+    models = {}
+    for v in variants:
+        m = build_model(cfg, dense_sgm=(v == "dense")).to(dev).eval()
+        if models:  # same encoder / SVPN / MSSP weights -> same seeds, same work outside the SGM
+            first = next(iter(models.values())).state_dict()
+            m.load_state_dict({k: t for k, t in first.items() if not k.startswith("sgb.")}, strict=False)
+        models[v] = m
     batch = synthetic_inputs(cfg, dev)
     with torch.no_grad():  # calibrate the seed share (see module docstring)
-        occ, _ = model.svpn(batch["points"], batch["points_batch"], 1)
+        occ, _ = next(iter(models.values())).svpn(batch["points"], batch["points_batch"], 1)
         k = max(1, int(round(seed_ratio * occ.numel())))
-        model.seed_threshold = float(torch.topk(occ.flatten(), k).values[-1]) - 1e-6
+        thr = float(torch.topk(occ.flatten(), k).values[-1]) - 1e-6
+    for m in models.values():
+        m.seed_threshold = thr
+    return cfg, models, batch
+
+
+def _forward(model, batch, dev: torch.device) -> tuple[float, dict, int]:
+    timer = StageTimer(dev)
+    model.stage_timer = timer
+    t = time.perf_counter()
+    out = model(batch)
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
+    dt = time.perf_counter() - t
+    return dt, timer.times, int(out["seed_coords"].shape[0])
+
+
+def measure_memory(name: str, variant: str, seed_ratio: float, device: str) -> dict:
+    """Peak memory of one forward (run in a fresh process so the peak is this case's own)."""
+    dev = torch.device(device)
+    cfg, models, batch = _setup(name, [variant], seed_ratio, dev)
+    model = models[variant]
     if dev.type == "cuda":
         torch.cuda.synchronize(dev)
         torch.cuda.reset_peak_memory_stats(dev)
-        base_mem = torch.cuda.memory_allocated(dev)
+        base = torch.cuda.memory_allocated(dev)
     rss_before = _rss_bytes()
-    totals, stages, n_seeds = [], [], 0
+    with torch.no_grad():
+        _forward(model, batch, dev)
+    if dev.type == "cuda":
+        return {"peak_mem_bytes": torch.cuda.max_memory_allocated(dev) - base}
+    return {"peak_mem_bytes": max(0, _maxrss_bytes() - rss_before)}
+
+
+def measure_latency(name: str, variants: list[str], repeats: int, warmup: int, seed_ratio: float,
+                    device: str) -> list[dict]:
+    """Forward latency per variant; the variants alternate, so a load change on a shared machine
+    hits them alike. Reports the median (and the minimum) over ``repeats``."""
+    dev = torch.device(device)
+    cfg, models, batch = _setup(name, variants, seed_ratio, dev)
+    totals = {v: [] for v in variants}
+    stages = {v: [] for v in variants}
+    seeds = {}
     with torch.no_grad():
         for i in range(warmup + repeats):
-            timer = StageTimer(dev)
-            model.stage_timer = timer
-            t = time.perf_counter()
-            out = model(batch)
-            if dev.type == "cuda":
-                torch.cuda.synchronize(dev)
-            dt = time.perf_counter() - t
-            n_seeds = int(out["seed_coords"].shape[0])
-            del out
-            if i >= warmup:
-                totals.append(dt)
-                stages.append(timer.times)
-    res = {
-        "model": name, "sgm": "dense" if dense else "sparse", "device": str(dev),
-        "threads": torch.get_num_threads(), "repeats": repeats,
-        "params": count_parameters(model)["all"], "seeds": n_seeds,
+            for v in variants:
+                dt, st, seeds[v] = _forward(models[v], batch, dev)
+                if i >= warmup:
+                    totals[v].append(dt)
+                    stages[v].append(st)
+    return [{
+        "model": name, "sgm": v, "device": str(dev), "threads": torch.get_num_threads(), "repeats": repeats,
+        "params": count_parameters(models[v])["all"], "seeds": seeds[v],
         "points": int(batch["points"].shape[0]), "image": list(batch["img"].shape[-2:]),
         "grid": cfg["data"]["grid_size"],
-        "latency_s": statistics.median(totals),
-        "stages_s": {s: statistics.median(st.get(s, 0.0) for st in stages) for s in STAGES},
-    }
-    if dev.type == "cuda":
-        res["peak_mem_bytes"] = torch.cuda.max_memory_allocated(dev) - base_mem
-    else:
-        res["peak_mem_bytes"] = max(0, _maxrss_bytes() - rss_before)
+        "latency_s": statistics.median(totals[v]), "latency_min_s": min(totals[v]),
+        "stages_s": {s: statistics.median(st.get(s, 0.0) for st in stages[v]) for s in STAGES},
+    } for v in variants]
+
+
+def run_case(name: str, dense: bool, repeats: int, warmup: int, seed_ratio: float, device: str,
+             threads: int | None) -> dict:
+    """One variant, latency and memory in this process (used by the tests)."""
+    if threads:
+        torch.set_num_threads(threads)
+    variant = "dense" if dense else "sparse"
+    res = measure_latency(name, [variant], repeats, warmup, seed_ratio, device)[0]
+    res.update(measure_memory(name, variant, seed_ratio, device))
     return res
 
 
+def _child(args_list: list[str]) -> dict | list:
+    proc = subprocess.run([sys.executable, os.path.abspath(__file__)] + args_list, capture_output=True, text=True)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not line:
+        raise RuntimeError(f"benchmark child {' '.join(args_list)} failed:\n{proc.stderr[-2000:]}")
+    return json.loads(line[0][len("RESULT "):])
+
+
 def fmt_table(results: list[dict]) -> str:
-    head = ["model", "SGM", "seeds", "total s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
+    head = ["model", "SGM", "seeds", "total s", "min s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
     rows = [head]
     for r in results:
-        rows.append([r["model"], r["sgm"], str(r["seeds"]), f"{r['latency_s']:.3f}"]
+        rows.append([r["model"], r["sgm"], str(r["seeds"]), f"{r['latency_s']:.3f}", f"{r['latency_min_s']:.3f}"]
                     + [f"{r['stages_s'][s]:.3f}" for s in STAGES] + [f"{r['peak_mem_bytes'] / 2**20:.0f}"])
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
@@ -172,7 +220,7 @@ def fmt_table(results: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", default=None, help=f"config names (default: {' '.join(DEFAULT_MODELS)})")
-    ap.add_argument("--quick", action="store_true", help="sgn_tiny only, 1 repeat, no warmup (seconds)")
+    ap.add_argument("--quick", action="store_true", help="sgn_tiny only, 1 warmup + 2 repeats (seconds)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--seed-ratio", type=float, default=0.10)
@@ -180,31 +228,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--json", default=os.path.join(ROOT, "benchmarks", "results", "bench_model.json"))
-    ap.add_argument("--_case", nargs=2, metavar=("MODEL", "SGM"), help=argparse.SUPPRESS)
+    ap.add_argument("--_latency", metavar="MODEL", help=argparse.SUPPRESS)
+    ap.add_argument("--_memory", nargs=2, metavar=("MODEL", "SGM"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args._case:
-        r = run_case(args._case[0], args._case[1] == "dense", args.repeats, args.warmup, args.seed_ratio,
-                     args.device, args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    variants = ["sparse"] if args.no_dense else ["sparse", "dense"]
+    if args._latency:
+        r = measure_latency(args._latency, variants, args.repeats, args.warmup, args.seed_ratio, args.device)
+        print("RESULT " + json.dumps(r))
+        return 0
+    if args._memory:
+        r = measure_memory(args._memory[0], args._memory[1], args.seed_ratio, args.device)
         print("RESULT " + json.dumps(r))
         return 0
     if args.quick:
-        models, repeats, warmup = args.models or ["sgn_tiny"], 1, 0
+        models, repeats, warmup = args.models or ["sgn_tiny"], 2, 1
     else:
         models, repeats, warmup = args.models or DEFAULT_MODELS, args.repeats, args.warmup
+    common = ["--seed-ratio", str(args.seed_ratio), "--device", args.device]
+    if args.threads:
+        common += ["--threads", str(args.threads)]
+    if args.no_dense:
+        common += ["--no-dense"]
     results = []
-    for name in models:
-        for sgm in (["sparse"] if args.no_dense else ["sparse", "dense"]):
-            cmd = [sys.executable, os.path.abspath(__file__), "--_case", name, sgm, "--repeats", str(repeats),
-                   "--warmup", str(warmup), "--seed-ratio", str(args.seed_ratio), "--device", args.device]
-            if args.threads:
-                cmd += ["--threads", str(args.threads)]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-            if proc.returncode != 0 or not line:
-                print(f"{name} ({sgm}) failed:\n{proc.stderr[-2000:]}", file=sys.stderr)
-                return 1
-            results.append(json.loads(line[0][len("RESULT "):]))
-            print(f"  {name} ({sgm}): {results[-1]['latency_s']:.3f} s", file=sys.stderr)
+    try:
+        for name in models:
+            rows = _child(["--_latency", name, "--repeats", str(repeats), "--warmup", str(warmup)] + common)
+            for row in rows:
+                row.update(_child(["--_memory", name, row["sgm"]] + common))
+                print(f"  {name} ({row['sgm']}): {row['latency_s']:.3f} s", file=sys.stderr)
+            results += rows
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        return 1
     from sgn.sparse import backend_info
 
     report = {"results": results, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
