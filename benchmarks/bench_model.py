@@ -220,9 +220,9 @@ def fmt_table(results: list[dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", default=None, help=f"config names (default: {' '.join(DEFAULT_MODELS)})")
-    ap.add_argument("--quick", action="store_true", help="sgn_tiny only, 1 warmup + 2 repeats (seconds)")
+    ap.add_argument("--quick", action="store_true", help="sgn_tiny only, 2 warmup + 2 repeats (seconds)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--warmup", type=int, default=2, help="untimed forwards first (kernel autotuning, allocator)")
     ap.add_argument("--seed-ratio", type=float, default=0.10)
     ap.add_argument("--no-dense", action="store_true", help="skip the dense-SGM baseline")
     ap.add_argument("--device", default="cpu")
@@ -243,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         print("RESULT " + json.dumps(r))
         return 0
     if args.quick:
-        models, repeats, warmup = args.models or ["sgn_tiny"], 2, 1
+        models, repeats, warmup = args.models or ["sgn_tiny"], 2, 2
     else:
         models, repeats, warmup = args.models or DEFAULT_MODELS, args.repeats, args.warmup
     common = ["--seed-ratio", str(args.seed_ratio), "--device", args.device]
