@@ -111,14 +111,28 @@ def forward_backward(ddp_model: torch.nn.Module, model: torch.nn.Module, batch: 
 class JsonlLogger:
     """Rank-0 JSON lines (``log.jsonl``) plus TensorBoard scalars when it is installed."""
 
-    def __init__(self, work_dir: Path, enabled: bool, tensorboard: bool = True):
+    def __init__(self, work_dir: Path, enabled: bool, resume_from: int | None = None, tensorboard: bool = True):
+        """A fresh run starts a new log; a resumed one keeps the records up to its
+        checkpoint's iteration ``resume_from`` (later ones are about to be redone)."""
         self.enabled = enabled
         self.file = None
         self.tb = None
         if not enabled:
             return
         work_dir.mkdir(parents=True, exist_ok=True)
-        self.file = open(work_dir / "log.jsonl", "a")
+        path = work_dir / "log.jsonl"
+        kept: list[str] = []
+        if resume_from is not None and path.is_file():
+            for line in path.read_text().splitlines():
+                try:
+                    if int(json.loads(line).get("global_iter", 0)) <= resume_from:
+                        kept.append(line)
+                except (ValueError, AttributeError):
+                    continue
+        self.file = open(path, "w")
+        for line in kept:
+            self.file.write(line + "\n")
+        self.file.flush()
         if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
@@ -189,7 +203,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
     best: dict[str, Any] = {"metric": tcfg["best_metric"], "value": None, "epoch": None}
     if resume:
         path = work_dir / "last.pth" if resume == "auto" else Path(resume)
-        state = ckpt_io.load_checkpoint(path, map_location=info.device)
+        state = ckpt_io.load_checkpoint(path, map_location="cpu")  # RNG states must stay on the CPU
         for key in ("model", "optimizer", "scheduler", "epoch", "iter_in_epoch", "global_iter", "rng"):
             if key not in state:
                 raise SGNUserError(f"checkpoint {path} cannot resume training: no {key!r} state")
@@ -208,7 +222,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
     ddp_model = wrap_model(model, info, bool(tcfg["find_unused_parameters"]))
     clip_params = [p for _, p in trainable_parameters(model)]
 
-    logger = JsonlLogger(work_dir, enabled=info.is_main)
+    logger = JsonlLogger(work_dir, enabled=info.is_main, resume_from=global_iter if resume else None)
     if info.is_main:
         work_dir.mkdir(parents=True, exist_ok=True)
         with open(work_dir / "config.yaml", "w") as f:

@@ -52,3 +52,33 @@ def test_overfitting_two_frames_reaches_completion_iou_08(synthetic_root, tmp_pa
     summary = train(prepare_config(cfg), tmp_path / "overfit", progress=False)
     assert summary["val"]["num_samples"] == 2
     assert summary["val"]["iou"] > 0.8, summary["val"]
+
+
+def test_sgn_train_command_with_overrides_and_resume(synthetic_root, tmp_path, capsys):
+    from sgn.cli import main
+
+    from .conftest import write_config
+
+    config = write_config(tiny_config(synthetic_root, epochs=2), tmp_path / "cfg.yaml")
+    work = tmp_path / "work"
+    base = ["train", "--config", str(config), "--work-dir", str(work), "--no-progress"]
+    assert main(base + ["--max-iters", "1", "--set", "train.lr=0.002"]) == 0
+    state = torch.load(work / "last.pth", weights_only=False)
+    assert state["global_iter"] == 1 and state["config"]["train"]["lr"] == 0.002
+    assert main(base + ["--resume", "--set", "train.lr=0.002"]) == 0
+    assert torch.load(work / "last.pth", weights_only=False)["global_iter"] == 4
+    assert "trained 4 iterations" in capsys.readouterr().out
+    assert [r["global_iter"] for r in _losses(work)] == [1, 2, 3, 4]
+
+
+def test_resume_drops_log_records_after_the_checkpoint_and_fresh_runs_start_a_new_log(synthetic_root, tmp_path):
+    cfg = prepare_config(tiny_config(synthetic_root, epochs=1))
+    work = tmp_path / "w"
+    train(cfg, work, progress=False, max_iters=1)
+    # a record the killed run wrote after its last checkpoint
+    with open(work / "log.jsonl", "a") as f:
+        f.write(json.dumps({"type": "train", "global_iter": 2, "loss": -1.0}) + "\n")
+    train(cfg, work, progress=False, resume="auto")
+    assert [(r["global_iter"], r["loss"] >= 0) for r in _losses(work)] == [(1, True), (2, True)]
+    train(cfg, work, progress=False)
+    assert [r["global_iter"] for r in _losses(work)] == [1, 2]
