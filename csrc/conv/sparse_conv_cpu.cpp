@@ -192,44 +192,72 @@ void weight_grad_gemm(const scalar_t* x, const scalar_t* g, const int32_t* nbr, 
 // -------------------------------------------------------------------- fused row path
 // One output row at a time, accumulators in registers: best when channels are few and
 // the GEMM path would be bound by its gathers (the SVPN's 16 channels). float32 with
-// Cout in {8, 16, 24, 32} uses 8-wide vectors (AVX2+FMA when the CPU has them, chosen at
-// run time); other cases use the generic loop.
-typedef float v8sf __attribute__((vector_size(32)));
+// Cout in {8, 16, 24, 32} uses vector kernels, the widest the CPU runs (AVX-512, AVX2+FMA
+// or baseline; chosen at run time); other cases use the generic loop.
+// W-wide float vectors (GCC vector extensions): 8 = one AVX2 register, 16 = one AVX-512 register.
+template <int W>
+struct VecOf;
+template <>
+struct VecOf<8> { typedef float type __attribute__((vector_size(32))); };
+template <>
+struct VecOf<16> { typedef float type __attribute__((vector_size(64))); };
 
-inline v8sf load8(const float* p) { v8sf v; std::memcpy(&v, p, sizeof(v)); return v; }
-inline void store8(float* p, v8sf v) { std::memcpy(p, &v, sizeof(v)); }
+template <int W>
+inline typename VecOf<W>::type loadv(const float* p) {
+  typename VecOf<W>::type v;
+  std::memcpy(&v, p, sizeof(v));
+  return v;
+}
+template <int W>
+inline void storev(float* p, typename VecOf<W>::type v) { std::memcpy(p, &v, sizeof(v)); }
 
-template <int NV>
+// Four independent accumulator sets over the input channels hide the FMA latency (one
+// chain per output vector would wait on every previous FMA).
+template <int W, int NV>
 inline __attribute__((always_inline)) void fused_rows_f32(const float* x, const float* w, const float* bias,
                                                           const int32_t* nbr, float* out, int64_t i0, int64_t i1,
                                                           int64_t K, int64_t cin, bool reverse) {
-  constexpr int C = NV * 8;
+  using V = typename VecOf<W>::type;
+  constexpr int C = NV * W, U = 4;
+  const int64_t cin_u = cin - cin % U;
   for (int64_t i = i0; i < i1; ++i) {
-    v8sf acc[NV];
-    for (int v = 0; v < NV; ++v) acc[v] = bias ? load8(bias + 8 * v) : v8sf{};
+    V acc[U][NV];
+    for (int u = 0; u < U; ++u)
+      for (int v = 0; v < NV; ++v) acc[u][v] = V{};
     const int32_t* nb = nbr + i * K;
     for (int64_t k = 0; k < K; ++k) {
       const int32_t j = nb[reverse ? K - 1 - k : k];
       if (j < 0) continue;
       const float* xr = x + (int64_t)j * cin;
       const float* wk = w + k * cin * C;
-      for (int64_t ci = 0; ci < cin; ++ci) {
+      int64_t ci = 0;
+      for (; ci < cin_u; ci += U)
+        for (int u = 0; u < U; ++u) {
+          const float xv = xr[ci + u];
+          for (int v = 0; v < NV; ++v) acc[u][v] += xv * loadv<W>(wk + (ci + u) * C + W * v);
+        }
+      for (; ci < cin; ++ci) {
         const float xv = xr[ci];
-        for (int v = 0; v < NV; ++v) acc[v] += xv * load8(wk + ci * C + 8 * v);
+        for (int v = 0; v < NV; ++v) acc[0][v] += xv * loadv<W>(wk + ci * C + W * v);
       }
     }
-    for (int v = 0; v < NV; ++v) store8(out + i * C + 8 * v, acc[v]);
+    for (int v = 0; v < NV; ++v) {
+      V total = (acc[0][v] + acc[1][v]) + (acc[2][v] + acc[3][v]);
+      if (bias) total += loadv<W>(bias + W * v);
+      storev<W>(out + i * C + W * v, total);
+    }
   }
 }
 
-template <int NV>
+template <int W, int NV>
 inline __attribute__((always_inline)) void fused_wgrad_f32(const float* x, const float* g, const int32_t* nbr,
                                                            float* pw, int64_t i0, int64_t i1, int64_t K,
                                                            int64_t cin) {
-  constexpr int C = NV * 8;
+  using V = typename VecOf<W>::type;
+  constexpr int C = NV * W;
   for (int64_t i = i0; i < i1; ++i) {
-    v8sf gv[NV];
-    for (int v = 0; v < NV; ++v) gv[v] = load8(g + i * C + 8 * v);
+    V gv[NV];
+    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(g + i * C + W * v);
     for (int64_t k = 0; k < K; ++k) {
       const int32_t j = nbr[i * K + k];
       if (j < 0) continue;
@@ -237,48 +265,59 @@ inline __attribute__((always_inline)) void fused_wgrad_f32(const float* x, const
       float* pk = pw + k * cin * C;
       for (int64_t ci = 0; ci < cin; ++ci) {
         const float xv = xr[ci];
-        for (int v = 0; v < NV; ++v) store8(pk + ci * C + 8 * v, load8(pk + ci * C + 8 * v) + xv * gv[v]);
+        for (int v = 0; v < NV; ++v) storev<W>(pk + ci * C + W * v, loadv<W>(pk + ci * C + W * v) + xv * gv[v]);
       }
     }
   }
 }
 
-template <int NV>
-__attribute__((target("avx2,fma"))) void fused_rows_f32_avx2(const float* x, const float* w, const float* b,
-                                                              const int32_t* m, float* o, int64_t i0, int64_t i1,
-                                                              int64_t K, int64_t cin, bool rev) {
-  fused_rows_f32<NV>(x, w, b, m, o, i0, i1, K, cin, rev);
-}
-template <int NV>
-void fused_rows_f32_base(const float* x, const float* w, const float* b, const int32_t* m, float* o, int64_t i0,
-                         int64_t i1, int64_t K, int64_t cin, bool rev) {
-  fused_rows_f32<NV>(x, w, b, m, o, i0, i1, K, cin, rev);
-}
-template <int NV>
-__attribute__((target("avx2,fma"))) void fused_wgrad_f32_avx2(const float* x, const float* g, const int32_t* m,
-                                                               float* pw, int64_t i0, int64_t i1, int64_t K,
-                                                               int64_t cin) {
-  fused_wgrad_f32<NV>(x, g, m, pw, i0, i1, K, cin);
-}
-template <int NV>
-void fused_wgrad_f32_base(const float* x, const float* g, const int32_t* m, float* pw, int64_t i0, int64_t i1,
-                          int64_t K, int64_t cin) {
-  fused_wgrad_f32<NV>(x, g, m, pw, i0, i1, K, cin);
+using rows_fn = void (*)(const float*, const float*, const float*, const int32_t*, float*, int64_t, int64_t,
+                         int64_t, int64_t, bool);
+using wgrad_fn = void (*)(const float*, const float*, const int32_t*, float*, int64_t, int64_t, int64_t, int64_t);
+
+#define SGN_FUSED_VARIANT(NAME, TARGET)                                                                         \
+  template <int W, int NV>                                                                                    \
+  TARGET void rows_##NAME(const float* x, const float* w, const float* b, const int32_t* m, float* o,          \
+                          int64_t i0, int64_t i1, int64_t K, int64_t cin, bool rev) {                          \
+    fused_rows_f32<W, NV>(x, w, b, m, o, i0, i1, K, cin, rev);                                                \
+  }                                                                                                           \
+  template <int W, int NV>                                                                                    \
+  TARGET void wgrad_##NAME(const float* x, const float* g, const int32_t* m, float* pw, int64_t i0,            \
+                           int64_t i1, int64_t K, int64_t cin) {                                               \
+    fused_wgrad_f32<W, NV>(x, g, m, pw, i0, i1, K, cin);                                                      \
+  }
+SGN_FUSED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma"))))
+SGN_FUSED_VARIANT(avx2, __attribute__((target("avx2,fma"))))
+SGN_FUSED_VARIANT(base, )
+#undef SGN_FUSED_VARIANT
+
+// The widest kernel this CPU runs for float32 with `cout` channels; null if none fits.
+template <typename F>
+F pick_fused(int64_t cout, const F (&avx512)[2], const F (&avx2)[4], const F (&base)[4]) {
+  static const bool has512 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl");
+  static const bool has2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  if (cout % 8 != 0 || cout > 32) return nullptr;
+  if (has512 && cout % 16 == 0) return avx512[cout / 16 - 1];
+  return (has2 ? avx2 : base)[cout / 8 - 1];
 }
 
-inline bool cpu_has_avx2() {
-  static const bool yes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-  return yes;
+rows_fn pick_rows(int64_t cout) {
+  static const rows_fn a512[2] = {rows_avx512<16, 1>, rows_avx512<16, 2>};
+  static const rows_fn a2[4] = {rows_avx2<8, 1>, rows_avx2<8, 2>, rows_avx2<8, 3>, rows_avx2<8, 4>};
+  static const rows_fn b[4] = {rows_base<8, 1>, rows_base<8, 2>, rows_base<8, 3>, rows_base<8, 4>};
+  return pick_fused(cout, a512, a2, b);
 }
 
-template <int NV>
-void forward_fused_f32(const float* x, const float* w, const float* bias, const int32_t* nbr, float* out,
-                       int64_t n_out, int64_t K, int64_t cin, bool reverse) {
-  const bool avx2 = cpu_has_avx2();
-  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) {
-    if (avx2) fused_rows_f32_avx2<NV>(x, w, bias, nbr, out, a, b, K, cin, reverse);
-    else fused_rows_f32_base<NV>(x, w, bias, nbr, out, a, b, K, cin, reverse);
-  });
+wgrad_fn pick_wgrad(int64_t cout) {
+  static const wgrad_fn a512[2] = {wgrad_avx512<16, 1>, wgrad_avx512<16, 2>};
+  static const wgrad_fn a2[4] = {wgrad_avx2<8, 1>, wgrad_avx2<8, 2>, wgrad_avx2<8, 3>, wgrad_avx2<8, 4>};
+  static const wgrad_fn b[4] = {wgrad_base<8, 1>, wgrad_base<8, 2>, wgrad_base<8, 3>, wgrad_base<8, 4>};
+  return pick_fused(cout, a512, a2, b);
+}
+
+void forward_fused_f32(rows_fn fn, const float* x, const float* w, const float* bias, const int32_t* nbr,
+                       float* out, int64_t n_out, int64_t K, int64_t cin, bool reverse) {
+  at::parallel_for(0, n_out, 512, [&](int64_t a, int64_t b) { fn(x, w, bias, nbr, out, a, b, K, cin, reverse); });
 }
 
 template <typename scalar_t>
@@ -315,25 +354,15 @@ void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr,
   const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk;
   const int64_t wsize = K * cin * cout;
   std::vector<acc_t> partial(n_chunks * wsize, acc_t(0));
-  constexpr bool is_f32 = std::is_same<scalar_t, float>::value;
-  const int nv = (is_f32 && cout % 8 == 0 && cout <= 32) ? (int)(cout / 8) : 0;
-  const bool avx2 = cpu_has_avx2();
+  const wgrad_fn vec = std::is_same<scalar_t, float>::value ? pick_wgrad(cout) : nullptr;
   at::parallel_for(0, n_chunks, 1, [&](int64_t c0, int64_t c1) {
     for (int64_t ch = c0; ch < c1; ++ch) {
       acc_t* pw = partial.data() + ch * wsize;
       const int64_t r0 = ch * kGradChunk, r1 = std::min(n_out, (ch + 1) * kGradChunk);
-      if constexpr (is_f32) {
-        if (nv) {
-          using fn_t = void (*)(const float*, const float*, const int32_t*, float*, int64_t, int64_t, int64_t,
-                                int64_t);
-          static const fn_t avx[4] = {fused_wgrad_f32_avx2<1>, fused_wgrad_f32_avx2<2>, fused_wgrad_f32_avx2<3>,
-                                      fused_wgrad_f32_avx2<4>};
-          static const fn_t base[4] = {fused_wgrad_f32_base<1>, fused_wgrad_f32_base<2>, fused_wgrad_f32_base<3>,
-                                       fused_wgrad_f32_base<4>};
-          (avx2 ? avx : base)[nv - 1](reinterpret_cast<const float*>(x), reinterpret_cast<const float*>(g), nbr,
-                                       reinterpret_cast<float*>(pw), r0, r1, K, cin);
-          continue;
-        }
+      if (vec) {
+        vec(reinterpret_cast<const float*>(x), reinterpret_cast<const float*>(g), nbr, reinterpret_cast<float*>(pw),
+            r0, r1, K, cin);
+        continue;
       }
       for (int64_t i = r0; i < r1; ++i) {
         const scalar_t* gr = g + i * cout;
@@ -385,12 +414,8 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
       forward_gemm<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, centre, reverse);
       return;
     }
-    if (std::is_same<scalar_t, float>::value && cout % 8 == 0 && cout <= 32) {
-      using fn_t = void (*)(const float*, const float*, const float*, const int32_t*, float*, int64_t, int64_t,
-                            int64_t, bool);
-      static const fn_t fns[4] = {forward_fused_f32<1>, forward_fused_f32<2>, forward_fused_f32<3>,
-                                  forward_fused_f32<4>};
-      return fns[cout / 8 - 1](reinterpret_cast<const float*>(xp), reinterpret_cast<const float*>(wp),
+    if (rows_fn vec = std::is_same<scalar_t, float>::value ? pick_rows(cout) : nullptr) {
+      return forward_fused_f32(vec, reinterpret_cast<const float*>(xp), reinterpret_cast<const float*>(wp),
                                reinterpret_cast<const float*>(bp), mp, reinterpret_cast<float*>(op), n_out, K, cin,
                                reverse);
     }
