@@ -15,7 +15,7 @@ import argparse
 import logging
 import os
 import re
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import torch
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from conftest import TINY
-from sgn.models import build_model, load_config
+from sgn.models import build_model
 from sgn.models.convert import add_arguments, convert_state_dict, infer_config, run, to_reference
 from sgn.sparse import SparseTensor, SubMConv3d
 

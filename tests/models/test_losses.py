@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import pytest
 import torch
 
 from sgn.models.losses import (geo_scal_loss, lovasz_softmax, occupancy_bce, seed_semantic_loss, sem_scal_loss,
