@@ -64,8 +64,8 @@ def surface_scene(shape, target: int, seed: int) -> torch.Tensor:
 
 
 def mm_gflops(c: int, rows: int = 65536, repeats: int = 10) -> float:
-    a, b = torch.randn(rows, c), torch.randn(c, c)
-    t = median_time(lambda: a @ b, repeats)
+    a, b, out = torch.randn(rows, c), torch.randn(c, c), torch.empty(rows, c)
+    t = median_time(lambda: torch.mm(a, b, out=out), repeats)  # preallocated: the GEMM rate, not page faults
     return 2 * rows * c * c / t / 1e9
 
 
