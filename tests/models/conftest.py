@@ -77,6 +77,20 @@ def slice_batch(batch: dict, b: int) -> dict:
     return out
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """These tensors are small: one thread is as fast, and on a shared runner (more busy
+    threads than cores) a 2-thread pool stalls at every barrier (20x slower measured).
+    An explicit OMP_NUM_THREADS wins."""
+    if "OMP_NUM_THREADS" in os.environ:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def tiny_cfg() -> dict:
     return load_config(TINY)
