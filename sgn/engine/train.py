@@ -53,6 +53,7 @@ TRAIN_DEFAULTS: dict[str, Any] = {
     "amp": False,                # CUDA only: true / "fp16" / "bf16"
     "find_unused_parameters": True,
     "val_split": "val",
+    "deterministic": None,       # torch.use_deterministic_algorithms; None: on for CPU runs, off on CUDA
 }
 
 
@@ -78,6 +79,18 @@ def _autocast(info: DistInfo, amp: Any):
         return contextlib.nullcontext()
     dtype = torch.bfloat16 if str(amp).lower() == "bf16" else torch.float16
     return torch.autocast(device_type="cuda", dtype=dtype)
+
+
+def set_deterministic(flag: Any, info: DistInfo) -> None:
+    """Deterministic kernels (default on CPU).
+
+    Without them, some multi-threaded CPU scatter/index-accumulate backward kernels
+    that the sparse modules use round differently from one process to the next (the
+    same run repeated in one process agrees), so two identical runs drift apart after
+    a few iterations. With them, runs and resumed runs are bit-for-bit equal.
+    """
+    on = info.device.type == "cpu" if flag is None else bool(flag)
+    torch.use_deterministic_algorithms(on, warn_only=True)
 
 
 def wrap_model(model: torch.nn.Module, info: DistInfo, find_unused_parameters: bool = True) -> torch.nn.Module:
@@ -178,6 +191,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
     tcfg = train_settings(cfg)
     work_dir = Path(work_dir)
     info = init_distributed(device)
+    set_deterministic(tcfg["deterministic"], info)
     seed = int(tcfg["seed"])
     seed_everything(seed)
 

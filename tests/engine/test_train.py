@@ -82,3 +82,20 @@ def test_resume_drops_log_records_after_the_checkpoint_and_fresh_runs_start_a_ne
     assert [(r["global_iter"], r["loss"] >= 0) for r in _losses(work)] == [(1, True), (2, True)]
     train(cfg, work, progress=False)
     assert [r["global_iter"] for r in _losses(work)] == [1, 2]
+
+
+def test_two_threaded_runs_in_separate_processes_are_bit_identical(synthetic_root, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from .conftest import REPO, write_config
+
+    config = write_config(tiny_config(synthetic_root, epochs=1, lr=5e-3), tmp_path / "cfg.yaml")
+    env = dict(os.environ, OMP_NUM_THREADS="2", PYTHONPATH=str(REPO))
+    states = []
+    for run in ("a", "b"):
+        subprocess.run([sys.executable, "-m", "sgn", "train", "--config", str(config), "--no-progress",
+                        "--work-dir", str(tmp_path / run)], env=env, check=True, capture_output=True, timeout=300)
+        states.append(torch.load(tmp_path / run / "last.pth", weights_only=False)["model"])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
