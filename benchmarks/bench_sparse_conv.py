@@ -44,7 +44,8 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
 
 
 def surface_scene(shape, target: int, seed: int) -> torch.Tensor:
-    """Coherent occupancy like a driving scene: a ground plane plus solid boxes, ~``target`` voxels.
+    """Coherent occupancy like a driving scene seen by a depth sensor: a ground plane plus the
+    surfaces (walls and roofs, one voxel thick) of boxes of many sizes, ~``target`` voxels.
     Returns coords [N, 4] int32 sorted (batch 0)."""
     g = torch.Generator().manual_seed(seed)
     X, Y, Z = shape
@@ -52,10 +53,11 @@ def surface_scene(shape, target: int, seed: int) -> torch.Tensor:
     occ[:, :, : max(1, Z // 16)] = True  # ground
     while int(occ.sum()) < target:
         sx, sy = (int(v) for v in torch.randint(X // 32 + 2, X // 6 + 3, (2,), generator=g))
-        sz = int(torch.randint(Z // 8 + 1, Z // 2 + 2, (1,), generator=g))
+        sz = min(Z, int(torch.randint(Z // 8 + 2, Z + 1, (1,), generator=g)))
         x0 = int(torch.randint(0, X - sx, (1,), generator=g))
         y0 = int(torch.randint(0, Y - sy, (1,), generator=g))
-        occ[x0:x0 + sx, y0:y0 + sy, : min(Z, sz)] = True
+        box = occ[x0:x0 + sx, y0:y0 + sy, :sz]
+        box[0], box[-1], box[:, 0], box[:, -1], box[:, :, -1] = True, True, True, True, True
     coords = occ.nonzero()
     if coords.shape[0] > target:  # trim the last box's excess deterministically
         keep = torch.randperm(coords.shape[0], generator=g)[:target].sort().values

@@ -4,6 +4,8 @@
 #include "hash/coord_hash.h"
 
 #include <algorithm>
+#include <climits>
+#include <cstdlib>
 
 namespace sgn {
 
@@ -19,7 +21,7 @@ namespace {
 // Packed keys of coords in ascending order, and the coords row of each (empty: already sorted).
 // Raises naming both rows on a duplicate coordinate.
 struct SortedCoords {
-  std::vector<int64_t> keys, rows;
+  std::vector<int64_t> keys, rows;  // keys: n sorted keys, then an INT64_MAX sentinel
   inline int64_t row(int64_t p) const { return rows.empty() ? p : rows[p]; }
 };
 
@@ -40,6 +42,7 @@ SortedCoords sort_coords(const at::Tensor& coords, const Grid& g) {
       TORCH_CHECK(false, "sgn: duplicate coordinate (b, x, y, z) = (", c[0], ", ", c[1], ", ", c[2], ", ", c[3],
                   ") in coords rows ", s.row(p - 1), " and ", s.row(p));
     }
+  s.keys.push_back(INT64_MAX);  // sentinel: merge walks need no end check
   return s;
 }
 
@@ -65,19 +68,28 @@ at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape,
   int32_t* m = nbr.data_ptr<int32_t>();
   // Mirror symmetry: j is i's neighbour at offset k iff i is j's at K-1-k, so only the
   // offsets before the centre are searched; each (j, K-1-k) is written by one i only.
+  // One pass over the sorted sites keeps a walking pointer per offset.
+  std::vector<int64_t> delta(centre);
+  for (int64_t k = 0; k < centre; ++k) delta[k] = (off[3 * k] * g.Y + off[3 * k + 1]) * g.Z + off[3 * k + 2];
+  int64_t reach[3] = {0, 0, 0};  // sites at least this far from every face need no bounds checks
+  for (int64_t k = 0; k < K; ++k)
+    for (int d = 0; d < 3; ++d) reach[d] = std::max(reach[d], std::abs(off[3 * k + d]));
   at::parallel_for(0, n, 2048, [&](int64_t a, int64_t b) {
-    for (int64_t p = a; p < b; ++p) m[s.row(p) * K + centre] = (int32_t)s.row(p);
-    for (int64_t k = 0; k < centre; ++k) {
-      const int64_t dx = off[3 * k], dy = off[3 * k + 1], dz = off[3 * k + 2];
-      const int64_t delta = (dx * g.Y + dy) * g.Z + dz;
-      int64_t j = std::lower_bound(keys, keys + n, keys[a] + delta) - keys;
-      for (int64_t p = a; p < b; ++p) {
-        const int64_t i = s.row(p);
-        const int32_t* q = c + 4 * i;
-        if (!g.inside(q[1] + dx, q[2] + dy, q[3] + dz)) continue;
-        const int64_t target = keys[p] + delta;
-        while (j < n && keys[j] < target) ++j;
-        if (j < n && keys[j] == target) {
+    std::vector<int64_t> jp(centre);
+    for (int64_t k = 0; k < centre; ++k) jp[k] = std::lower_bound(keys, keys + n, keys[a] + delta[k]) - keys;
+    for (int64_t p = a; p < b; ++p) {
+      const int64_t i = s.row(p);
+      const int32_t* q = c + 4 * i;
+      m[i * K + centre] = (int32_t)i;
+      const bool interior = q[1] >= reach[0] && q[1] < g.X - reach[0] && q[2] >= reach[1] &&
+                            q[2] < g.Y - reach[1] && q[3] >= reach[2] && q[3] < g.Z - reach[2];
+      for (int64_t k = 0; k < centre; ++k) {
+        if (!interior && !g.inside(q[1] + off[3 * k], q[2] + off[3 * k + 1], q[3] + off[3 * k + 2])) continue;
+        const int64_t target = keys[p] + delta[k];
+        int64_t j = jp[k];
+        while (keys[j] < target) ++j;
+        jp[k] = j;
+        if (keys[j] == target) {
           const int64_t r = s.row(j);
           m[i * K + k] = (int32_t)r;
           m[r * K + (K - 1 - k)] = (int32_t)i;
@@ -146,8 +158,8 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
         if (!g.inside(x, y, z)) continue;
         const int64_t target = g.key(o[0], x, y, z);
         if (j < 0) j = std::lower_bound(keys, keys + n, target) - keys;
-        while (j < n && keys[j] < target) ++j;
-        if (j < n && keys[j] == target) m[r * K + k] = (int32_t)s.row(j);
+        while (keys[j] < target) ++j;
+        if (keys[j] == target) m[r * K + k] = (int32_t)s.row(j);
       }
     }
   });

@@ -249,12 +249,36 @@ inline __attribute__((always_inline)) void fused_rows_f32(const float* x, const 
   }
 }
 
+// Weight gradient of one chunk of output rows into pw [K, cin, C]. With few input channels
+// (cin in {8, 16}, at most 16 vectors) the [cin, C] block of an offset stays in registers while its pairs stream
+// by (offset-major order); otherwise each pair updates the block in memory.
 template <int W, int NV>
 inline __attribute__((always_inline)) void fused_wgrad_f32(const float* x, const float* g, const int32_t* nbr,
                                                            float* pw, int64_t i0, int64_t i1, int64_t K,
                                                            int64_t cin) {
   using V = typename VecOf<W>::type;
   constexpr int C = NV * W;
+  auto in_registers = [&](auto cin_c) {
+    constexpr int CI = decltype(cin_c)::value;  // compile-time, so acc[] lives in registers
+    for (int64_t k = 0; k < K; ++k) {
+      V acc[CI * NV];
+      for (int r = 0; r < CI * NV; ++r) acc[r] = V{};
+      for (int64_t i = i0; i < i1; ++i) {
+        const int32_t j = nbr[i * K + k];
+        if (j < 0) continue;
+        const float* xr = x + (int64_t)j * CI;
+        for (int v = 0; v < NV; ++v) {
+          const V gv = loadv<W>(g + i * C + W * v);
+          for (int ci = 0; ci < CI; ++ci) acc[ci * NV + v] += xr[ci] * gv;
+        }
+      }
+      float* pk = pw + k * CI * C;
+      for (int ci = 0; ci < CI; ++ci)
+        for (int v = 0; v < NV; ++v) storev<W>(pk + ci * C + W * v, loadv<W>(pk + ci * C + W * v) + acc[ci * NV + v]);
+    }
+  };
+  if (NV == 1 && cin == 16) return in_registers(std::integral_constant<int, 16>{});
+  if (NV <= 2 && cin == 8) return in_registers(std::integral_constant<int, 8>{});
   for (int64_t i = i0; i < i1; ++i) {
     V gv[NV];
     for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(g + i * C + W * v);

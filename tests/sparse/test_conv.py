@@ -223,3 +223,19 @@ def test_repeated_runs_and_thread_counts_are_bit_identical():
     for i, r in enumerate(results):  # same config every 2 entries; threads 1, 2, 2, 1
         for a, b in zip(results[i % 2], r):
             assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("cin,cout", [(16, 16), (8, 8), (8, 16), (16, 32), (5, 24), (12, 8), (32, 32)])
+@pytest.mark.parametrize("reverse", [False, True])
+def test_cpp_vector_kernels_match_reference_float32(cin, cout, reverse):
+    """The AVX-512 / AVX2 fused kernels (float32, Cout a multiple of 8) against the torch backend."""
+    pytest.importorskip("sgn._C")
+    from sgn.sparse import reference
+    dense, mask, x = random_sparse(2, (9, 8, 7), cin, 0.35, seed=cin + cout, dtype=torch.float32)
+    nbr = torch.ops.sgn.subm_map(x.coords, list(x.spatial_shape), 2, [3, 3, 3], [1, 1, 1])
+    w, b = torch.randn(27, cin, cout), torch.randn(cout)
+    out = torch.ops.sgn.conv_forward(x.features, w, b, nbr, 13, 2, reverse)
+    torch.testing.assert_close(out, reference.conv_forward(x.features, w, b, nbr, 13, 0, reverse), rtol=1e-4, atol=1e-4)
+    g = torch.randn(out.shape)
+    gw = torch.ops.sgn.conv_weight_grad(x.features, g, nbr, 13, 2)
+    torch.testing.assert_close(gw, reference.conv_weight_grad(x.features, g, nbr, 13), rtol=1e-4, atol=1e-3)
