@@ -247,14 +247,16 @@ def print_table(report: dict) -> None:
     m = report["machine"]
     print(f"\ntorch.mm 128x128 rate: {m['mm_gflops_128']:.1f} GFLOP/s, {m['threads']} threads, backend {m['backend']}"
           + ("" if report.get("spconv_skipped") is None else f"  (spconv skipped: {report['spconv_skipped']})"))
-    head = (f"| {'case':<36} | {'sites':>7} | {'map ms':>7} | {'fwd cached':>10} | {'% mm':>5} | {'fwd ms':>7} | "
+    head = (f"| {'case':<40} | {'sites':>7} | {'map ms':>7} | {'spconv map':>10} | {'fwd cached':>10} | {'% mm':>5} | {'fwd ms':>7} | "
             f"{'spconv fwd':>10} | {'x':>5} | {'fwd+bwd':>8} | {'spconv f+b':>10} | {'x':>5} | {'dense fwd':>9} |")
     print(head)
     print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
     for r in report["conv"]:
         o, s, d = r["ours"], r["spconv"] or {}, r["dense"] or {}
         sf, sfb = s.get("fwd_ms"), s.get("fwd_bwd_ms")
-        print(f"| {r['case']:<36} | {r['sites']:>7} | {fmt(o['map_ms']):>7} | {fmt(o['fwd_cached_ms']):>10} | "
+        smap = sf - s["fwd_cached_ms"] if sf and s.get("fwd_cached_ms") else None  # full - cached forward
+        print(f"| {r['case']:<40} | {r['sites']:>7} | {fmt(o['map_ms']):>7} | {fmt(smap):>10} | "
+              f"{fmt(o['fwd_cached_ms']):>10} | "
               f"{100 * o['gflops_cached'] / m['mm_gflops_128']:>5.0f} | {fmt(o['fwd_ms']):>7} | {fmt(sf):>10} | "
               f"{fmt(sf / o['fwd_ms'] if sf else None):>5} | {fmt(o['fwd_bwd_ms']):>8} | {fmt(sfb):>10} | "
               f"{fmt(sfb / o['fwd_bwd_ms'] if sfb else None):>5} | {fmt(d.get('fwd_ms')):>9} |")
