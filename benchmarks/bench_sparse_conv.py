@@ -43,14 +43,20 @@ def median_time(fn, repeats: int, warmup: int = 1) -> float:
     return statistics.median(times)
 
 
-def surface_scene(shape, target: int, seed: int) -> torch.Tensor:
+def surface_scene(shape, target: int, seed: int, frustum: bool = False) -> torch.Tensor:
     """Coherent occupancy like a driving scene seen by a depth sensor: a ground plane plus the
     surfaces (walls and roofs, one voxel thick) of boxes of many sizes, ~``target`` voxels.
-    Returns coords [N, 4] int32 sorted (batch 0)."""
+    ``frustum``: the ground only inside a forward camera's 80-degree field of view, as a
+    pseudo-lidar cloud from one camera covers it. Returns coords [N, 4] int32 sorted (batch 0)."""
     g = torch.Generator().manual_seed(seed)
     X, Y, Z = shape
     occ = torch.zeros(shape, dtype=torch.bool)
-    occ[:, :, : max(1, Z // 16)] = True  # ground
+    if frustum:
+        x = torch.arange(X).view(X, 1).float()
+        y = (torch.arange(Y).view(1, Y) - Y / 2).abs()
+        occ[:, :, 0] = y <= x * 0.84  # tan(40 deg)
+    else:
+        occ[:, :, : max(1, Z // 16)] = True  # ground
     while int(occ.sum()) < target:
         sx, sy = (int(v) for v in torch.randint(X // 32 + 2, X // 6 + 3, (2,), generator=g))
         sz = min(Z, int(torch.randint(Z // 8 + 2, Z + 1, (1,), generator=g)))
@@ -166,7 +172,7 @@ def math_prod(v):
 
 def bench_scatter(n: int, c: int, repeats: int) -> list[dict]:
     # n points falling into n/3 voxels, shuffled, as a point cloud's voxel indices are
-    coords = surface_scene((256, 256, 32), n // 3, seed=5)
+    coords = surface_scene((256, 256, 32), n // 3, seed=5, frustum=True)
     pts = coords.repeat(3, 1)[torch.randperm(3 * (n // 3), generator=torch.Generator().manual_seed(0))].contiguous()
     rows = []
     t_ours = median_time(lambda: sp.unique_coords(pts), repeats)
@@ -217,7 +223,8 @@ def main(argv=None) -> int:
         if occ == 0.15:
             cases.append(Case(f"(d) {g128} 128->128 k3 s2 15%", g128, coords, 128, 128, 3, 2, 1, subm=False))
     for nv in ([60000 // s**2] if args.quick else [60000, 120000]):
-        cases.append(Case(f"(c) {g256} 16->16 k3 {nv} vox", g256, surface_scene(g256, nv, seed=2), 16, 16, 3))
+        cases.append(Case(f"(c) {g256} 16->16 k3 {nv} vox", g256, surface_scene(g256, nv, seed=2, frustum=True),
+                          16, 16, 3))
     mm_rate = mm_gflops(128)
     results = []
     for case in cases:
