@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sgn.data.commands.parallel import map_with_progress
+from sgn.data.commands.parallel import map_with_progress, select_sequences
 
 log = logging.getLogger("sgn.depth")
 
@@ -41,13 +41,7 @@ def _sequences(root: Path, dataset: str, wanted: list[str] | None) -> tuple[Path
     seq_root = semantic_kitti_base(root) / "sequences" if dataset == "semantickitti" else root / "data_2d_raw"
     if not seq_root.is_dir():
         raise FileNotFoundError(f"{seq_root}: folder not found (expected the {dataset} layout under {root})")
-    names = sorted(p.name for p in seq_root.iterdir() if p.is_dir())
-    if wanted:
-        want = [s.zfill(2) if (dataset == "semantickitti" and s.isdigit()) else s for s in wanted]
-        missing = [s for s in want if s not in names]
-        if missing:
-            raise FileNotFoundError(f"{seq_root}: sequence(s) {', '.join(missing)} not found")
-        names = want
+    names = select_sequences(seq_root, sorted(p.name for p in seq_root.iterdir() if p.is_dir()), wanted, dataset)
     return seq_root, names
 
 

@@ -1,7 +1,8 @@
-"""A progress-bar map over worker processes for the data commands."""
+"""Shared helpers of the data commands: a progress-bar map over worker processes, sequence selection."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable, Iterable, TypeVar
 
 T = TypeVar("T")
@@ -54,3 +55,15 @@ def _single_threaded() -> None:
         cv2.setNumThreads(1)
     except ImportError:  # pragma: no cover - opencv is a dependency
         pass
+
+
+def select_sequences(seq_root: Path, available: list[str], wanted: list[str] | None, dataset: str) -> list[str]:
+    """``wanted`` sequences (SemanticKITTI ids zero-padded: "8" -> "08") or all ``available`` ones;
+    raises naming the folder when a wanted one is missing."""
+    if not wanted:
+        return available
+    want = [s.zfill(2) if (dataset == "semantickitti" and s.isdigit()) else s for s in wanted]
+    missing = [s for s in want if s not in available]
+    if missing:
+        raise FileNotFoundError(f"{seq_root}: sequence(s) {', '.join(missing)} not found")
+    return want

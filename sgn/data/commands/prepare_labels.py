@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from sgn.data.commands.parallel import map_with_progress
+from sgn.data.commands.parallel import map_with_progress, select_sequences
 
 log = logging.getLogger("sgn.prepare_labels")
 
@@ -41,13 +41,8 @@ def find_jobs(root: Path, dataset: str, labels_dir: str | None, sequences: list[
         out_root = root / (labels_dir or "preprocess/labels")
     if not seq_root.is_dir():
         raise FileNotFoundError(f"{seq_root}: folder not found (expected the {dataset} layout under {root})")
-    names = sorted(p.name for p in seq_root.iterdir() if (p / "voxels").is_dir())
-    if sequences:
-        want = [s.zfill(2) if (dataset == "semantickitti" and s.isdigit()) else s for s in sequences]
-        missing = [s for s in want if s not in names]
-        if missing:
-            raise FileNotFoundError(f"{seq_root}: sequence(s) {', '.join(missing)} not found")
-        names = want
+    names = select_sequences(seq_root, sorted(p.name for p in seq_root.iterdir() if (p / "voxels").is_dir()),
+                             sequences, dataset)
     return [(seq_root / n / "voxels", out_root / n, n) for n in names]
 
 
