@@ -146,9 +146,16 @@ class SSCDataset(torch.utils.data.Dataset):
             )
 
     # ------------------------------------------------------------------ layout hooks
-    def _list_keyframes(self, seq: str) -> list[str] | None:
-        """Sorted frame ids of the labelled keyframes, or None when the sequence is absent."""
+    def _seq_dir(self, seq: str) -> Path:
+        """The folder of one sequence (holding ``voxels/``)."""
         raise NotImplementedError
+
+    def _list_keyframes(self, seq: str) -> list[str] | None:
+        """Sorted frame ids of the keyframes (the ``voxels/*.bin`` files), or None when the sequence is absent."""
+        vox = self._seq_dir(seq) / "voxels"
+        if not vox.is_dir():
+            return None
+        return sorted(p.stem for p in vox.glob("*.bin"))
 
     def _load_sequence_info(self, seq: str) -> dict[str, Any]:
         """``P2`` [3, 4], ``K`` [3, 3], ``Tr`` [4, 4], ``poses`` {frame: lidar pose [4, 4]}, ``num_frames``."""

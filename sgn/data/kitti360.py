@@ -75,12 +75,6 @@ class KITTI360Dataset(SSCDataset):
     def _seq_dir(self, seq: str) -> Path:
         return self.root / "data_2d_raw" / seq
 
-    def _list_keyframes(self, seq: str) -> list[str] | None:
-        vox = self._seq_dir(seq) / "voxels"
-        if not vox.is_dir():
-            return None
-        return sorted(p.stem for p in vox.glob("*.bin"))
-
     def _has_pose_rule(self) -> bool:
         return True
 

@@ -64,12 +64,6 @@ class SemanticKITTIDataset(SSCDataset):
     def _seq_dir(self, seq: str) -> Path:
         return self.base / "sequences" / seq
 
-    def _list_keyframes(self, seq: str) -> list[str] | None:
-        vox = self._seq_dir(seq) / "voxels"
-        if not vox.is_dir():
-            return None
-        return sorted(p.stem for p in vox.glob("*.bin"))
-
     def _load_sequence_info(self, seq: str) -> dict[str, Any]:
         calib = io.read_calib(self._seq_dir(seq) / "calib.txt")
         Tr = calib["Tr"]
