@@ -6,8 +6,11 @@ Each subcommand lives in the package it belongs to, as a module exposing
 subcommand runs, so ``sgn --help`` stays fast and one broken optional dependency
 does not take the whole command down.
 
-Errors a user can fix (bad paths, bad configs, bad files) are raised as
-``SGNUserError`` / ``ValueError`` / ``FileNotFoundError`` and printed as one line.
+Errors a user can fix (bad paths, bad configs, bad files, full or read-only disks) are
+raised as ``SGNUserError`` / ``ValueError`` / ``KeyError`` / ``OSError`` and printed as one
+line, ``sgn <command>: error: <file>: <what>``, also when they were raised inside a
+data-loader worker process. Any other exception is a bug: one line too, saying so;
+``--debug`` (or ``-v``) shows the full traceback of either kind.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ class SGNUserError(Exception):
 def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
     parser = argparse.ArgumentParser(prog="sgn", description="Sparse Guidance Network for semantic scene completion")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging and full tracebacks")
+    parser.add_argument("--debug", action="store_true", help="full tracebacks instead of one-line errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
@@ -50,7 +54,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser, _ = build_parser()
     # Parse only the command name first; the subcommand's module defines the rest.
     verbose = "-v" in argv or "--verbose" in argv
-    rest = [a for a in argv if a not in ("-v", "--verbose")]
+    debug = verbose or "--debug" in argv
+    rest = [a for a in argv if a not in ("-v", "--verbose", "--debug")]
     if not rest or rest[0] in ("-h", "--help") or rest[0] not in COMMANDS:
         if rest and rest[0] not in ("-h", "--help"):
             parser.print_usage(sys.stderr)
@@ -68,15 +73,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.verbose = verbose
     try:
         return int(module.run(args) or 0)
-    except (SGNUserError, ValueError, FileNotFoundError, KeyError, RuntimeError) as exc:
-        if verbose:
-            raise
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"sgn {name}: error: {msg}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"sgn {name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"sgn {name}: error: {user_message(exc)}", file=sys.stderr)
+        return 1
+
+
+USER_ERRORS = (SGNUserError, ValueError, KeyError, OSError)
+
+
+def user_message(exc: BaseException) -> str:
+    """One line for ``exc``: its own first line (the one a data-loader worker raised, for
+    errors re-raised by the loader), ``<file>: <reason>`` for an OSError, and a note that it
+    is a bug for anything that is not a user error."""
+    text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    if text.startswith("Caught ") and "Original Traceback" in text:
+        from sgn.data.dataset import worker_error_message
+
+        text = worker_error_message(text, type(exc).__name__) or text
+    if isinstance(exc, OSError) and getattr(exc, "filename", None) is not None and exc.strerror:
+        text = f"{exc.filename}: {exc.strerror}"
+        if getattr(exc, "filename2", None) is not None:
+            text += f" (-> {exc.filename2})"
+    lines = text.strip().splitlines()
+    msg = lines[0] if lines else type(exc).__name__
+    if not isinstance(exc, USER_ERRORS):
+        msg = f"{msg} (unexpected {type(exc).__name__}: a bug? --debug shows the traceback)"
+    return msg
 
 
 if __name__ == "__main__":

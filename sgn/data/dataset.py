@@ -109,6 +109,7 @@ class SSCDataset(torch.utils.data.Dataset):
         self.lidar_dir = lidar_dir or self.default_lidar_dir
         self.labels_dir = labels_dir or self.default_labels_dir
         self.flip_prob = float(flip_prob) if split == "train" else 0.0
+        self._aug_epoch, self._aug_seed = 0, 0
         self.full_projection = bool(full_projection)
         self.crop_points = bool(crop_points)
         self.with_labels = (split not in self.splits_without_labels) if with_labels is None else bool(with_labels)
@@ -132,8 +133,8 @@ class SSCDataset(torch.utils.data.Dataset):
             bad = [f for f in frame_ids if int(f) not in info["poses"]] if needs_pose else []
             if bad:
                 raise ValueError(
-                    f"{self.root}: sequence {seq} has keyframe(s) {', '.join(bad[:3])} without a pose "
-                    f"(poses cover {info['num_frames']} frames)"
+                    f"{self._poses_path(seq)}: no pose for keyframe(s) {', '.join(bad[:3])} of sequence {seq} "
+                    f"(the file covers {len(info['poses'])} frames)"
                 )
             self._seq_info[seq] = info
             self.samples.extend((seq, f) for f in frame_ids)
@@ -161,6 +162,9 @@ class SSCDataset(torch.utils.data.Dataset):
         """``P2`` [3, 4], ``K`` [3, 3], ``Tr`` [4, 4], ``poses`` {frame: lidar pose [4, 4]}, ``num_frames``."""
         raise NotImplementedError
 
+    def _poses_path(self, seq: str) -> Path:
+        return self._seq_dir(seq) / "poses.txt"
+
     def _image_path(self, seq: str, frame: int) -> Path:
         raise NotImplementedError
 
@@ -176,6 +180,22 @@ class SSCDataset(torch.utils.data.Dataset):
     def _has_pose_rule(self) -> bool:
         """KITTI-360: a frame without a pose also falls back to the current frame."""
         return False
+
+    # ------------------------------------------------------------------ augmentation
+    def set_epoch(self, epoch: int, seed: int = 0) -> None:
+        """Random decisions of the next samples depend on (seed, epoch, index) only.
+
+        Data-loader workers are forked afresh for every epoch, so the value reaches them;
+        a run resumed mid-epoch (other workers, other sample-to-worker assignment) makes
+        the same decisions as an uninterrupted one.
+        """
+        self._aug_epoch = int(epoch)
+        self._aug_seed = int(seed)
+
+    def flip_decision(self, index: int) -> bool:
+        """Whether sample ``index`` is flipped in the current epoch (``flip_prob`` of the time)."""
+        seq = np.random.SeedSequence([self._aug_seed & 0xFFFFFFFF, self._aug_epoch, int(index), 0xF11F])
+        return float(np.random.default_rng(seq).random()) < self.flip_prob
 
     # ------------------------------------------------------------------ loading
     def __len__(self) -> int:
@@ -200,15 +220,38 @@ class SSCDataset(torch.utils.data.Dataset):
         p11 = self._label_npy_path(seq, frame_id, "1_1")
         p12 = self._label_npy_path(seq, frame_id, "1_2")
         if p11.is_file():
-            y1 = io.read_label_npy(p11, self.grid_size)
+            y1 = self._check_classes(io.read_label_npy(p11, self.grid_size), p11)
         else:
             label = self._voxel_path(seq, frame_id, "label")
             if not label.is_file():
                 raise FileNotFoundError(f"{p11}: labels not found (nor {label}); run `sgn prepare-labels`")
-            invalid = self._voxel_path(seq, frame_id, "invalid")
-            y1 = labels_from_voxel_files(label, invalid if invalid.is_file() else None, self.grid_size, self.classes)
-        y2 = io.read_label_npy(p12, self.feature_grid) if p12.is_file() else downsample_labels(y1)
+            y1 = self._labels_from_voxels(seq, frame_id)
+        y2 = self._check_classes(io.read_label_npy(p12, self.feature_grid), p12) if p12.is_file() else downsample_labels(y1)
         return y1, y2
+
+    def load_official_targets(self, seq: str, frame_id: str) -> np.ndarray:
+        """1:1 ground truth from the files the official evaluation reads (``voxels/*.label`` +
+        ``.invalid``) when they exist, else the prepared ``*_1_1.npy``."""
+        if self._voxel_path(seq, frame_id, "label").is_file():
+            return self._labels_from_voxels(seq, frame_id)
+        return self.load_targets(seq, frame_id)[0]
+
+    def _labels_from_voxels(self, seq: str, frame_id: str) -> np.ndarray:
+        # one rule with `sgn prepare-labels`: a raw id the learning map does not know is an error
+        label = self._voxel_path(seq, frame_id, "label")
+        invalid = self._voxel_path(seq, frame_id, "invalid")
+        return labels_from_voxel_files(label, invalid if invalid.is_file() else None, self.grid_size, self.classes,
+                                       strict=True)
+
+    def _check_classes(self, labels: np.ndarray, path: Path) -> np.ndarray:
+        """Prepared labels must be class ids below num_classes or the ignore value 255."""
+        K = self.classes.num_classes
+        bad = (labels >= K) & (labels != 255)
+        if bad.any():
+            vals = np.unique(labels[bad])[:5].tolist()
+            raise ValueError(f"{path}: label values {vals} are neither classes 0..{K - 1} of "
+                             f"{self.dataset_name} nor the ignore value 255")
+        return labels
 
     def sample_frames(self, seq: str, frame_id: str) -> list[int]:
         info = self._seq_info[seq]
@@ -275,7 +318,7 @@ class SSCDataset(torch.utils.data.Dataset):
             "frames": [f"{g:06d}" for g in frames],
             "flipped": False,
         }
-        if self.flip_prob > 0 and float(torch.rand(())) < self.flip_prob:
+        if self.flip_prob > 0 and self.flip_decision(index):
             sample = flip_sample(sample, self.image_size, self.feature_grid, self.origin, self.voxel_size * self.grid_size[1])
         return sample
 
@@ -313,6 +356,39 @@ def flip_sample(
             out[key] = sample[key].flip(1)
     out["meta"] = dict(sample["meta"], flipped=True)
     return out
+
+
+def worker_error_message(text: str, exc_name: str) -> str | None:
+    """The original one-line message inside a DataLoader's "Caught X in DataLoader worker
+    process N. Original Traceback ..." text (the last ``X: message`` line), or None."""
+    for line in reversed(text.strip().splitlines()):
+        head, sep, rest = line.partition(": ")
+        if sep and " " not in head and head.split(".")[-1] == exc_name:
+            return rest
+    return None
+
+
+def loader_batches(loader: Any) -> Any:
+    """Iterate ``loader``; an error a worker process raised is re-raised as the same type with
+    its own message (naming the file), as with ``num_workers=0``, not the loader's
+    "Caught ValueError in DataLoader worker process 0" text."""
+    it = iter(loader)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:
+            text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+            msg = worker_error_message(text, type(exc).__name__) if text.startswith("Caught ") else None
+            if msg is None:
+                raise
+            try:
+                clean = type(exc)(msg)
+            except Exception:
+                raise exc from None
+            raise clean from None
+        yield batch
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:

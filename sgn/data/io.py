@@ -32,22 +32,66 @@ def _require(path: PathLike) -> Path:
     return p
 
 
+def _named(exc: OSError, path: Path) -> OSError:
+    """The same OSError naming ``path`` (not the temporary file next to it)."""
+    return type(exc)(exc.errno, exc.strerror, str(path)) if exc.errno is not None else exc
+
+
+def _read_text(p: Path) -> str:
+    data = p.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a text file (byte {exc.start} is not UTF-8 text)") from None
+
+
 @contextlib.contextmanager
 def atomic_path(path: PathLike) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; rename it onto ``path`` on success."""
+    """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
+
+    OSErrors (a read-only or full disk, a parent that is a file) name ``path``.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a folder, expected a file path", str(path))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except FileExistsError:  # a parent is a file
+        parent = next(p for p in path.parents if p.exists())
+        raise NotADirectoryError(20, "is a file, expected a folder", str(parent)) from None
+    except OSError as exc:
+        raise _named(exc, path) from None
     os.close(fd)
     tmp_path = Path(tmp)
     os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp creates 0600; give the file the usual permissions
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(exc, OSError):
+            raise _named(exc, path) from None
         raise
+
+
+def check_output_path(path: PathLike, folder: bool = False) -> Path:
+    """Before a long run: refuse an output that cannot be written, naming the culprit
+    (a folder where a file goes, a file where a folder goes, a read-only folder)."""
+    p = Path(path)
+    if folder and p.exists() and not p.is_dir():
+        raise NotADirectoryError(20, "is a file, expected an output folder", str(p))
+    if not folder and p.is_dir():
+        raise IsADirectoryError(21, "is a folder, expected an output file path", str(p))
+    for parent in ([p] if folder else []) + list(p.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise NotADirectoryError(20, "is a file, expected a folder", str(parent))
+            if not os.access(parent, os.W_OK):
+                raise PermissionError(13, "is not writable", str(parent))
+            break
+    return p
 
 
 def write_bytes_atomic(path: PathLike, data: bytes) -> None:
@@ -114,10 +158,13 @@ def _parse_floats(line: str, n: int, path: Path, lineno: int) -> np.ndarray:
     try:
         vals = [float(x) for x in line.split()]
     except ValueError as exc:
-        raise ValueError(f"{path}:{lineno}: expected {n} numbers, could not parse {line.strip()!r}") from exc
+        raise ValueError(f"{path}:{lineno}: expected {n} numbers, could not parse {line.strip()[:80]!r}") from exc
     if len(vals) != n:
         raise ValueError(f"{path}:{lineno}: expected {n} numbers, found {len(vals)}")
-    return np.asarray(vals, dtype=np.float64)
+    arr = np.asarray(vals, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{path}:{lineno}: expected {n} finite numbers, found nan or inf")
+    return arr
 
 
 def to_homogeneous(m: np.ndarray) -> np.ndarray:
@@ -135,18 +182,25 @@ def read_calib(path: PathLike, required: Sequence[str] = ("P2", "Tr")) -> dict[s
     """
     p = _require(path)
     calib: dict[str, np.ndarray] = {}
-    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+    lines: dict[str, int] = {}
+    for lineno, line in enumerate(_read_text(p).splitlines(), 1):
         if not line.strip():
             continue
         if ":" not in line:
-            raise ValueError(f"{p}:{lineno}: expected 'KEY: 12 numbers', found {line.strip()!r}")
+            raise ValueError(f"{p}:{lineno}: expected 'KEY: 12 numbers', found {line.strip()[:80]!r}")
         key, rest = line.split(":", 1)
         key = key.strip()
         vals = _parse_floats(rest, 12, p, lineno)
         calib[key] = to_homogeneous(vals) if key == "Tr" else vals.reshape(3, 4)
+        lines[key] = lineno
     missing = [k for k in required if k not in calib]
     if missing:
         raise ValueError(f"{p}: missing calibration line(s) {', '.join(missing)}")
+    for key in CALIB_KEYS[:4]:
+        if key in calib and (calib[key][0, 0] == 0 or calib[key][1, 1] == 0):
+            # projecting or back-projecting with it divides by zero
+            raise ValueError(f"{p}:{lines[key]}: {key} has a zero focal length (fx = {calib[key][0, 0]:g}, "
+                             f"fy = {calib[key][1, 1]:g})")
     return calib
 
 
@@ -167,7 +221,7 @@ def read_poses(path: PathLike) -> np.ndarray:
     p = _require(path)
     rows = [
         _parse_floats(line, 12, p, i)
-        for i, line in enumerate(p.read_text().splitlines(), 1)
+        for i, line in enumerate(_read_text(p).splitlines(), 1)
         if line.strip()
     ]
     if not rows:
@@ -185,7 +239,7 @@ def read_poses_kitti360(path: PathLike) -> dict[int, np.ndarray]:
     """Read SSCBench-KITTI-360 ``poses.txt``: ``frame_index`` + 12 floats (IMU -> world) per line."""
     p = _require(path)
     poses: dict[int, np.ndarray] = {}
-    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+    for lineno, line in enumerate(_read_text(p).splitlines(), 1):
         if not line.strip():
             continue
         vals = _parse_floats(line, 13, p, lineno)
@@ -268,6 +322,8 @@ def read_depth(path: PathLike, image_shape: Sequence[int] | None = None) -> np.n
         raise ValueError(f"{path}: expected a 2-D depth map, found shape {arr.shape}")
     if image_shape is not None and tuple(arr.shape) != tuple(image_shape[:2]):
         raise ValueError(f"{path}: expected depth of shape {tuple(image_shape[:2])}, found {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number) or not np.isfinite(arr).all():
+        raise ValueError(f"{path}: expected a depth map of finite numbers, found {arr.dtype} with nan, inf or non-numbers")
     return arr.astype(np.float32, copy=False)
 
 
@@ -282,7 +338,11 @@ def read_points(path: PathLike) -> np.ndarray:
     size = p.stat().st_size
     if size % 16:
         raise ValueError(f"{p}: expected float32 [N, 4] points (a multiple of 16 bytes), found {size} bytes")
-    return np.fromfile(p, dtype="<f4").reshape(-1, 4)
+    pts = np.fromfile(p, dtype="<f4").reshape(-1, 4)
+    # garbage bytes of the right size: non-finite values, or a 4th column that is not the 1.0 of SPEC §6.1
+    if not np.isfinite(pts).all() or not (pts[:, 3] == 1.0).all():
+        raise ValueError(f"{p}: not a pseudo-lidar file: expected float32 rows (x, y, z, 1.0) of finite numbers")
+    return pts
 
 
 def write_points(path: PathLike, points: np.ndarray) -> None:

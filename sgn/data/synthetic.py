@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import functools
 import logging
+import re
+import shutil
 import time
 import zlib
 from dataclasses import asdict, dataclass, replace
@@ -648,6 +650,22 @@ def write_keyframe(base: Path, seq: str, f: int, scene: Scene, traj: dict[int, n
     io.write_label_npy(ldir / f"{f:06d}_1_2.npy", downsample_labels(y1), full_resolution=False)
 
 
+_SEQUENCE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def check_sequence_name(seq: str) -> None:
+    """A sequence name is one folder name (letters, digits, ``_ . -``): no path, no ``..``."""
+    if not _SEQUENCE_NAME.fullmatch(seq) or ".." in seq:
+        raise ValueError(f"sequence name {seq!r}: expected a folder name of letters, digits, '_', '.' or '-' "
+                         "(not a path)")
+
+
+def sequence_folders(base: Path, seq: str) -> list[Path]:
+    """Every folder the generator writes for sequence ``seq`` under ``<out>/dataset``."""
+    return [base / "sequences" / seq, base / "labels" / seq, base / "sequences_msnet3d_depth" / "sequences" / seq,
+            base / "sequences_msnet3d_lidar" / "sequences" / seq]
+
+
 def make_synthetic_dataset(
     out: str | Path,
     sequences: Sequence[str] = ("00",),
@@ -655,11 +673,14 @@ def make_synthetic_dataset(
     seed: int = 0,
     preset: str | SyntheticConfig = "small",
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = False,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Write a synthetic dataset; returns the matching ``data:`` config (also in ``<out>/synthetic.yaml``).
 
-    ``overrides`` replace fields of the preset (e.g. ``keyframe_every=1``).
+    ``overrides`` replace fields of the preset (e.g. ``keyframe_every=1``). A sequence that
+    already exists under ``out`` raises ``FileExistsError`` unless ``overwrite`` (which
+    deletes its old files first); sequence names are single folder names.
     """
     import yaml
 
@@ -668,25 +689,52 @@ def make_synthetic_dataset(
         cfg = replace(cfg, **overrides)
     if frames < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
+    base = Path(out) / "dataset"
+    for seq in sequences:
+        check_sequence_name(str(seq))
+        old = [d for d in sequence_folders(base, str(seq)) if d.exists()]
+        if old and not overwrite:
+            # frames of another scene would be mixed into the new one
+            raise FileExistsError(17, f"sequence {seq} already exists; pass --force to replace it", str(old[0]))
+    params = _plain(asdict(cfg))
+    meta_path = Path(out) / "synthetic.yaml"
+    old_meta = _read_meta(meta_path)
+    kept = [s for s in old_meta.get("sequences") or {} if str(s) not in map(str, sequences)
+            and (base / "sequences" / str(s)).is_dir()]
+    if kept and old_meta.get("params") != params:
+        raise FileExistsError(17, f"holds sequences {', '.join(map(str, kept))} of another geometry or preset; "
+                              "write the new ones to another folder", str(meta_path))
+    for seq in sequences:
+        for d in sequence_folders(base, str(seq)):
+            if d.is_dir():
+                shutil.rmtree(d)
+            elif d.exists():
+                d.unlink()
     stats = {}
     for seq in sequences:
         stats[str(seq)] = generate_sequence(out, str(seq), frames, seed, cfg, progress=progress)
     data_cfg = synthetic_data_config(out, cfg)
-    params = _plain(asdict(cfg))
     seqs = {str(s): int(frames) for s in sequences}
-    meta_path = Path(out) / "synthetic.yaml"
-    if meta_path.is_file():  # another call wrote other sequences with the same geometry: keep them listed
-        try:
-            old = yaml.safe_load(meta_path.read_text()) or {}
-        except yaml.YAMLError:
-            old = {}
-        if old.get("params") == params and isinstance(old.get("sequences"), dict):
-            seqs = {**{str(k): v for k, v in old["sequences"].items()}, **seqs}
+    if old_meta.get("params") == params and isinstance(old_meta.get("sequences"), dict):
+        # another call wrote other sequences with the same geometry: keep them listed
+        seqs = {**{str(k): v for k, v in old_meta["sequences"].items()}, **seqs}
     meta = {"generator": "sgn.data.synthetic", "seed": int(seed), "sequences": dict(sorted(seqs.items())),
             "params": params, "data": data_cfg}
     io.write_text_atomic(meta_path, yaml.safe_dump(meta, sort_keys=False))
     log.debug("synthetic timings: %s", stats)
     return data_cfg
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    import yaml
+
+    if not path.is_file():
+        return {}
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
 
 
 def _plain(x: Any) -> Any:

@@ -13,22 +13,22 @@ A checkpoint is one ``torch.save`` dict::
 
 Writes go to a temporary file in the same folder, are flushed and fsynced, then
 ``os.replace``-d over the target, so a run killed mid-save leaves the previous
-checkpoint intact.
+checkpoint intact. Reads never run code from the file (``sgn.models.serialization``).
+The numpy RNG state is stored as a tensor, so our checkpoints hold no numpy objects.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import pickle
 import random
-import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import torch
+
+from sgn.models.serialization import CheckpointError, atomic_save, safe_load
 
 log = logging.getLogger(__name__)
 
@@ -36,15 +36,18 @@ FORMAT = "sgn-checkpoint"
 VERSION = 1
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be read or does not fit the run (a user error)."""
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "model_state", "load_model_weights",
+           "rng_state", "set_rng_state"]
 
 
 def rng_state() -> dict[str, Any]:
     """Python, numpy and torch generator states (CUDA too when available)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
     state: dict[str, Any] = {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        # as a tensor and plain numbers: no numpy objects in the pickle
+        "numpy": (str(kind), torch.from_numpy(np.asarray(keys, dtype=np.int64)), int(pos), int(has_gauss),
+                  float(cached)),
         "torch": torch.get_rng_state(),
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -54,7 +57,10 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: Mapping[str, Any]) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    kind, keys, *rest = state["numpy"]
+    if isinstance(keys, torch.Tensor):
+        keys = keys.numpy().astype(np.uint32)
+    np.random.set_state((kind, keys, *rest))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         cuda_states = state["cuda"]
@@ -64,57 +70,19 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     """Atomically write ``state`` (plus format tags) to ``path``; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "version": VERSION, **state}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    return atomic_save(payload, path)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint; missing -> FileNotFoundError, unreadable -> CheckpointError.
 
     Besides our own format, a bare ``state_dict`` or a ``{"state_dict": ...}`` /
-    ``{"model": ...}`` dict is accepted (``format`` is then absent).
+    ``{"model": ...}`` dict is accepted (``format`` is then absent). No code from the
+    file runs: anything but tensors, containers, numbers and strings (and the numpy
+    scalars of mmcv's meta) is refused with a CheckpointError naming the file.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        # Our checkpoints hold numpy RNG states and plain python containers; they come
-        # from our own runs, so the full unpickler is used (weights_only would refuse
-        # the numpy state).
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError,
-            ValueError, AttributeError, ImportError, IndexError, KeyError, TypeError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"cannot read checkpoint {path} (corrupt or not a checkpoint): {first}") from exc
+    ckpt = safe_load(path, map_location=map_location)
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"checkpoint {path} is not a dict (got {type(ckpt).__name__})")
     return ckpt

@@ -29,8 +29,10 @@ def load_config(path: str | os.PathLike, overrides: Iterable[str] = ()) -> dict[
     if not path.is_file():
         raise FileNotFoundError(f"config not found: {path}")
     try:
-        with open(path) as f:
+        with open(path, encoding="utf-8") as f:
             cfg = yaml.safe_load(f)
+    except UnicodeDecodeError:
+        raise SGNUserError(f"config {path} is not a text file (not UTF-8)") from None
     except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0]
         raise SGNUserError(f"config {path} is not valid YAML: {first}") from exc
@@ -43,9 +45,12 @@ def load_config(path: str | os.PathLike, overrides: Iterable[str] = ()) -> dict[
 
 
 def parse_override(item: str) -> tuple[str, Any]:
+    from sgn.engine.schema import check_override_key
+
     if "=" not in item:
         raise SGNUserError(f"override {item!r} is not KEY=VALUE (e.g. train.epochs=2)")
     key, value = item.split("=", 1)
+    check_override_key(key.strip())
     try:
         return key.strip(), yaml.safe_load(value)
     except yaml.YAMLError as exc:
@@ -55,11 +60,13 @@ def parse_override(item: str) -> tuple[str, Any]:
 def set_key(cfg: dict[str, Any], dotted: str, value: Any) -> None:
     node = cfg
     parts = dotted.split(".")
-    for p in parts[:-1]:
+    for i, p in enumerate(parts[:-1]):
         nxt = node.get(p)
-        if not isinstance(nxt, dict):
+        if nxt is None:
             nxt = {}
             node[p] = nxt
+        elif not isinstance(nxt, dict):
+            raise SGNUserError(f"cannot set {dotted}: {'.'.join(parts[:i + 1])} is {nxt!r}, not a section")
         node = nxt
     node[parts[-1]] = value
 
@@ -86,10 +93,14 @@ def require_keys(cfg: Mapping[str, Any], sections: Sequence[str], source: str = 
 def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
                    sections: Sequence[str] = ("data", "model")) -> dict[str, Any]:
     """Copy of ``cfg`` with ``--data-root`` applied, checked for required keys and class count."""
+    from sgn.engine.schema import validate_config
+
     cfg = copy.deepcopy(cfg)
     if data_root is not None:
         set_key(cfg, "data.root", str(data_root))
-    require_keys(cfg, sections, source=f"config {cfg.get('name', '')}".strip())
+    source = f"config {cfg.get('name', '')}".strip()
+    require_keys(cfg, sections, source=source)
+    validate_config(cfg, source=source)
     table = class_table(cfg["data"]["dataset"])
     if int(cfg["data"]["num_classes"]) != table.num_classes:
         raise SGNUserError(f"data.num_classes is {cfg['data']['num_classes']} but dataset "
@@ -100,18 +111,48 @@ def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
     return cfg
 
 
+# What must agree between a config and the checkpoint it evaluates: the architecture and the
+# input geometry. The pretrained-backbone path (overwritten by the weights), the input check
+# and the class weights (losses only) do not change predictions.
+GEOMETRY_KEYS = ("model", "data.dataset", "data.num_classes", "data.grid_size", "data.voxel_size", "data.origin",
+                 "data.image_size", "data.frames", "data.full_projection")
+GEOMETRY_FREE = ("model.backbone.pretrained", "model.check_inputs", "model.class_weights")
+_DATASET_ALIASES = {"synthetic": "semantickitti", "semantic_kitti": "semantickitti"}
+
+
+def _canonical(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(dict(cfg))
+    data = out.get("data")
+    if isinstance(data, dict) and isinstance(data.get("dataset"), str):
+        data["dataset"] = _DATASET_ALIASES.get(data["dataset"].lower(), data["dataset"].lower())
+    return out
+
+
+def _describe(diffs: list[tuple[str, Any, Any]], limit: int = 3) -> str:
+    shown = "; ".join(f"{k}: config {a!r}, checkpoint {b!r}" for k, a, b in diffs[:limit])
+    more = f" (and {len(diffs) - limit} more)" if len(diffs) > limit else ""
+    return shown + more
+
+
 def check_checkpoint_fits(ckpt: Mapping[str, Any], cfg: Mapping[str, Any], path: str | os.PathLike) -> None:
-    """Refuse a checkpoint trained for another class count than the config's."""
+    """Refuse a checkpoint trained for another class count, architecture or input geometry
+    than the config's (keys absent from either config are not compared)."""
+    from sgn.engine.schema import config_differences
+
     ck_cfg = ckpt.get("config")
     if not isinstance(ck_cfg, Mapping):
         return
     try:
         k_ckpt = int(get_key(ck_cfg, "data.num_classes"))
     except (KeyError, TypeError, ValueError):
-        return
+        k_ckpt = None
     k_cfg = int(cfg["data"]["num_classes"])
-    if k_ckpt != k_cfg:
+    if k_ckpt is not None and k_ckpt != k_cfg:
         raise SGNUserError(f"checkpoint {path} was trained with {k_ckpt} classes but the config has {k_cfg}")
+    diffs = config_differences(_canonical(cfg), _canonical(ck_cfg), GEOMETRY_KEYS, ignore=GEOMETRY_FREE)
+    if diffs:
+        raise SGNUserError(f"checkpoint {path} was trained with another model or input geometry than the config: "
+                           f"{_describe(diffs)}")
 
 
 # ------------------------------------------------------------------------ class tables

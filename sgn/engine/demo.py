@@ -71,6 +71,10 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     stamp_file = data_root / "demo.yaml"
     if not (stamp_file.is_file() and yaml.safe_load(stamp_file.read_text()) == stamp):
         print(f"[1/4] writing synthetic data to {data_root}")
+        if data_root.is_dir():  # the demo owns this folder: data of another demo budget is replaced
+            import shutil
+
+            shutil.rmtree(data_root)
         _make_data(data_root, preset, train_frames, val_frames, seed)
         stamp_file.write_text(yaml.safe_dump(stamp))
     else:
@@ -92,7 +96,7 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs)")
     t1 = time.time()
     log_file = work_dir / "log.jsonl"
-    summary = train(cfg, work_dir, device=device, progress=True)
+    summary = train(cfg, work_dir, device=device, progress=True, force=True)  # a rerun of the demo starts over
     t_train = time.time() - t1
     checkpoint = work_dir / "last.pth"
 
@@ -125,7 +129,8 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     print("repeat a step:")
     print(f"  sgn eval --config {config_file} --checkpoint {checkpoint}")
     print(f"  sgn eval --data-root {data_root} --predictions {pred_dir} --config {config_file}")
-    print(f"  sgn render {prediction_path(pred_dir, seq, fid)} --out scene.png")
+    grid = " ".join(str(g) for g in cfg["data"]["grid_size"])
+    print(f"  sgn render {prediction_path(pred_dir, seq, fid)} --grid-size {grid} --out scene.png")
     return {"metrics": metrics, "table": table, "seconds": total, "train_seconds": t_train,
             "iterations": summary["global_iter"], "checkpoint": checkpoint, "metrics_file": metrics_file,
             "predictions": pred_dir, "render": render, "config": config_file, "data_root": data_root}

@@ -44,6 +44,7 @@ def evaluate_model(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, info
     from torch.utils.data import DataLoader
 
     from sgn.data import collate
+    from sgn.data.dataset import loader_batches
 
     if not getattr(dataset, "with_labels", True):
         raise SGNUserError(f"split {getattr(dataset, 'split', '?')!r} has no labels to evaluate against")
@@ -53,10 +54,10 @@ def evaluate_model(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, info
     sampler = ShardedSampler(len(dataset), info.rank, info.world_size, shuffle=False, pad=False)
     loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
                         collate_fn=collate)
-    it = loader
+    it = loader_batches(loader)
     if progress and info.is_main:
         from tqdm import tqdm
-        it = tqdm(loader, desc="evaluate", dynamic_ncols=True, leave=False)
+        it = tqdm(it, total=len(loader), desc="evaluate", dynamic_ncols=True, leave=False)
     for batch in it:
         batch = to_device(batch, info.device)
         out = model(batch)
@@ -69,7 +70,11 @@ def evaluate_model(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, info
 
 def evaluate_predictions(pred_root: str | Path, data_cfg: Mapping[str, Any], split: str,
                          progress: bool = True) -> dict[str, Any]:
-    """Metrics of benchmark ``.label`` files under ``pred_root`` against the split's labels."""
+    """Metrics of benchmark ``.label`` files under ``pred_root`` against the split's ground truth.
+
+    The ground truth is what the official evaluation reads, ``voxels/*.label`` and
+    ``.invalid``, where those files exist; the prepared ``*_1_1.npy`` only where not.
+    """
     from sgn.data import build_dataset
     from sgn.data import io as data_io
 
@@ -101,14 +106,13 @@ def evaluate_predictions(pred_root: str | Path, data_cfg: Mapping[str, Any], spl
         pred = lut[raw]
         # Raw ids the learning map sends to "unlabeled" count as empty, as in the official evaluation.
         pred[pred == 255] = 0
-        gt, _ = dataset.load_targets(seq, fid)
+        gt = dataset.load_official_targets(seq, fid)
         metric.update(torch.from_numpy(pred), torch.from_numpy(gt.astype(np.int64)))
     return metric.compute()
 
 
 def write_metrics(path: str | Path, metrics: Mapping[str, Any], **info: Any) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     from sgn.data.io import write_text_atomic
     write_text_atomic(path, json.dumps({**metrics, **info}, indent=2) + "\n")
     return path
@@ -151,8 +155,16 @@ def run(args: argparse.Namespace) -> int:
     from sgn.engine.common import load_config, prepare_config
     from sgn.engine.distributed import cleanup_distributed, init_distributed
 
+    from sgn.data.io import check_output_path
+
     if (args.checkpoint is None) == (args.predictions is None):
         raise SGNUserError("give either --checkpoint (with --config) or --predictions")
+    if args.batch_size < 1:
+        raise SGNUserError(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.num_workers < 0:
+        raise SGNUserError(f"--num-workers must be at least 0, got {args.num_workers}")
+    if args.out:
+        check_output_path(args.out)
     if args.predictions is not None:
         if args.config:
             cfg = prepare_config(load_config(args.config, args.overrides), args.data_root, sections=("data",))

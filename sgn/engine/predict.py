@@ -34,6 +34,7 @@ def predict(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, out: str | 
 
     from sgn.data import collate
     from sgn.data import io as data_io
+    from sgn.data.dataset import loader_batches
     from sgn.engine.render import render_volumes
 
     table = class_table(cfg["data"]["dataset"])
@@ -41,10 +42,10 @@ def predict(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, out: str | 
     model.eval()
     sampler = ShardedSampler(len(dataset), info.rank, info.world_size, shuffle=False, pad=False)
     loader = DataLoader(dataset, batch_size=1, sampler=sampler, num_workers=num_workers, collate_fn=collate)
-    it = loader
+    it = loader_batches(loader)
     if progress and info.is_main:
         from tqdm import tqdm
-        it = tqdm(loader, desc="predict", dynamic_ncols=True, leave=False)
+        it = tqdm(it, total=len(loader), desc="predict", dynamic_ncols=True, leave=False)
     written: list[Path] = []
     rendered = 0
     for batch in it:
@@ -87,6 +88,14 @@ def run(args: argparse.Namespace) -> int:
     from sgn.engine.distributed import barrier, cleanup_distributed, init_distributed
     from sgn.engine.evaluate import load_trained_model
 
+    from sgn.cli import SGNUserError
+    from sgn.data.io import check_output_path
+
+    if args.num_workers < 0:
+        raise SGNUserError(f"--num-workers must be at least 0, got {args.num_workers}")
+    if args.render < -1:
+        raise SGNUserError(f"--render N must be at least 0 (or given without N for all), got {args.render}")
+    check_output_path(args.out, folder=True)
     cfg = prepare_config(load_config(args.config, args.overrides), args.data_root)
     info = init_distributed(args.device)
     try:

@@ -189,10 +189,18 @@ def render_volumes(volumes: Sequence[tuple[str, np.ndarray]], colors: np.ndarray
         per_row = max(1, int(fig_w * dpi // 115))  # ~115 px per legend entry at fontsize 8
         fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), per_row), fontsize=8,
                    frameon=False)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
+    from sgn.data.io import atomic_path
+
+    out = png_path(out)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=out.suffix[1:])
     return out
+
+
+def png_path(out: str | Path) -> Path:
+    """``out``, with ``.png`` appended when it has no suffix (what matplotlib would write)."""
+    out = Path(out)
+    return out if out.suffix else out.with_name(out.name + ".png")
 
 
 # ------------------------------------------------------------------------- command line
@@ -212,8 +220,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from sgn.engine.common import class_table, read_volume
 
+    from sgn.data.io import check_output_path
+
     table = class_table(args.dataset)
     grid = tuple(args.grid_size) if args.grid_size else None
+    if grid is not None and any(g < 1 for g in grid):
+        raise ValueError(f"--grid-size must be positive, got {' '.join(map(str, grid))}")
+    check_output_path(png_path(args.out))
     titles = args.titles or [Path(p).name for p in args.inputs]
     if len(titles) != len(args.inputs):
         raise ValueError(f"{len(titles)} titles for {len(args.inputs)} inputs")

@@ -175,22 +175,80 @@ class JsonlLogger:
             self.tb.close()
 
 
+RUN_FILES = ("last.pth", "best.pth", "log.jsonl")
+# Settings a resumed run may change: they do not alter the weights it ends with.
+RESUME_FREE = ("data.root", "data.crop_points", "train.num_workers", "train.log_every", "train.checkpoint_every",
+               "train.val_every", "train.val_split", "train.find_unused_parameters", "model.backbone.pretrained",
+               "model.check_inputs")
+
+
+def prepare_work_dir(work_dir: Path, resume: str | None, force: bool, is_main: bool) -> None:
+    """Refuse a fresh run into a folder holding another run's checkpoints or log unless
+    ``force`` (which deletes them: a stale best.pth would outlive the new run); remove the
+    temporary files a killed checkpoint write left."""
+    from sgn.models.serialization import remove_stale_temporaries
+
+    if work_dir.exists() and not work_dir.is_dir():
+        raise NotADirectoryError(20, "is a file, expected the work dir folder", str(work_dir))
+    if resume and force:
+        raise SGNUserError("--resume continues the run in the work dir and --force starts it over: choose one")
+    found = [n for n in RUN_FILES if (work_dir / n).exists()]
+    if found and not resume:
+        if not force:
+            raise SGNUserError(f"{work_dir} already holds a run ({', '.join(found)}): pass --resume to continue it, "
+                               "or --force to start over (deletes its checkpoints and log)")
+        if is_main:
+            import shutil
+
+            for n in found:
+                (work_dir / n).unlink()
+            if (work_dir / "tb").is_dir():
+                shutil.rmtree(work_dir / "tb")
+            log.info("--force: deleted %s of the previous run in %s", ", ".join(found), work_dir)
+    if is_main:
+        for p in remove_stale_temporaries(work_dir, ("last.pth", "best.pth", "config.yaml")):
+            log.info("removed %s (left by a checkpoint write that was killed)", p)
+
+
+def check_resume_config(cfg: Mapping[str, Any], saved: Mapping[str, Any] | None, path: Path) -> None:
+    """A resumed run continues the saved schedule, data and model: a config that changes them
+    (``train.lr``, ``train.epochs``, ``data.flip_prob``, ...) is refused, not silently ignored."""
+    from sgn.engine.schema import config_differences
+
+    if not isinstance(saved, Mapping):
+        return
+    defaults = {f"train.{k}": v for k, v in TRAIN_DEFAULTS.items()}
+    diffs = config_differences(cfg, saved, ("data", "model", "train"), ignore=RESUME_FREE, defaults=defaults)
+    if diffs:
+        shown = "; ".join(f"{k}: config {a!r}, checkpoint {b!r}" for k, a, b in diffs[:3])
+        more = f" (and {len(diffs) - 3} more)" if len(diffs) > 3 else ""
+        raise SGNUserError(f"cannot resume from {path} with a changed config ({shown}{more}); resume with the "
+                           "checkpoint's settings or start a new run with --force")
+
+
 def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, device: str = "auto",
           max_iters: int | None = None, progress: bool = True,
-          on_iteration: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
+          on_iteration: Callable[[int, dict[str, float]], None] | None = None, force: bool = False) -> dict[str, Any]:
     """Train ``cfg`` (already prepared) into ``work_dir``; returns a summary dict.
 
-    ``resume``: a checkpoint path, or ``"auto"`` for ``<work_dir>/last.pth``.
+    ``resume``: a checkpoint path, or ``"auto"`` for ``<work_dir>/last.pth``; its config
+    must match ``cfg`` except for the keys of ``RESUME_FREE``.
     ``max_iters``: stop after this many optimizer steps overall (the schedule still
     spans all epochs), saving ``last.pth`` -- an interruption on purpose.
+    ``force``: start over in a ``work_dir`` that holds another run (deleting it); without
+    it (and without ``resume``) such a folder is refused.
     """
     from sgn.data import build_dataset
+    from sgn.data.dataset import loader_batches
     from sgn.engine.evaluate import evaluate_model
     from sgn.models import build_model
 
     tcfg = train_settings(cfg)
     work_dir = Path(work_dir)
+    if max_iters is not None and max_iters < 1:
+        raise SGNUserError(f"--max-iters must be at least 1, got {max_iters}")
     info = init_distributed(device)
+    prepare_work_dir(work_dir, resume, force, info.is_main)
     set_deterministic(tcfg["deterministic"], info)
     seed = int(tcfg["seed"])
     seed_everything(seed)
@@ -222,6 +280,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
             if key not in state:
                 raise SGNUserError(f"checkpoint {path} cannot resume training: no {key!r} state")
         check_checkpoint_fits(state, cfg, path)
+        check_resume_config(cfg, state.get("config"), path)
         ckpt_io.load_model_weights(model, state, path)
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
@@ -238,10 +297,11 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
 
     logger = JsonlLogger(work_dir, enabled=info.is_main, resume_from=global_iter if resume else None)
     if info.is_main:
-        work_dir.mkdir(parents=True, exist_ok=True)
-        with open(work_dir / "config.yaml", "w") as f:
-            import yaml
-            yaml.safe_dump(cfg, f, sort_keys=False)
+        import yaml
+
+        from sgn.data.io import write_text_atomic
+
+        write_text_atomic(work_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 
     def save(name: str) -> None:
         if not info.is_main:
@@ -260,6 +320,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
         while epoch < epochs and not stopped:
             model.train()
             sampler.set_epoch(epoch, start=iter_in_epoch * batch_size)
+            train_set.set_epoch(epoch, seed)  # augmentation: a function of (seed, epoch, sample index)
             loader.generator.manual_seed(seed * 100003 + epoch)  # type: ignore[union-attr]
             bar = None
             if progress and info.is_main:
@@ -267,7 +328,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 bar = tqdm(total=iters_per_epoch, initial=iter_in_epoch, desc=f"epoch {epoch + 1}/{epochs}",
                            dynamic_ncols=True, leave=True)
             t_iter = time.time()
-            for batch in loader:
+            for batch in loader_batches(loader):
                 batch = to_device(batch, info.device)
                 optimizer.zero_grad(set_to_none=True)
                 total, losses = forward_backward(ddp_model, model, batch, info, amp, scaler)
@@ -357,10 +418,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this many iterations (schedule unchanged); resume later with --resume")
     parser.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override config values, e.g. train.epochs=2 train.num_workers=0")
+    parser.add_argument("--force", action="store_true",
+                        help="start over in a work dir that holds another run (deletes its checkpoints and log)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.max_iters is not None and args.max_iters < 1:
+        raise SGNUserError(f"--max-iters must be at least 1, got {args.max_iters}")
     cfg = load_config(args.config, args.overrides)
     if args.seed is not None:
         cfg.setdefault("train", {})["seed"] = args.seed
@@ -368,7 +433,7 @@ def run(args: argparse.Namespace) -> int:
     work_dir = Path(args.work_dir or Path("work_dirs") / cfg["name"])
     try:
         summary = train(cfg, work_dir, resume=args.resume, device=args.device, max_iters=args.max_iters,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, force=args.force)
     finally:
         from sgn.engine.distributed import cleanup_distributed
         cleanup_distributed()

@@ -6,7 +6,10 @@ Key names follow SPEC §13.4. Sparse kernels: the reference stores spconv 2.x ke
 viewed as ``[in, out]``, so those kernels are transposed on the way in (SPEC §13.4).
 
 Loading is strict: every reference key must map onto a parameter of ours and every one of
-ours must be filled; all offending keys are reported at once.
+ours must be filled; the offending keys are counted and the first few named. The input is
+read without running code from it (``sgn.models.serialization``: third-party checkpoints
+are untrusted files); the output is written atomically and an existing one is replaced
+only with ``--force``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any, Mapping
 
 import torch
 
+from sgn.models.serialization import CheckpointError, atomic_save, safe_load
 from sgn.models.sgn import SGN, build_model, load_config
 
 log = logging.getLogger(__name__)
@@ -105,6 +109,14 @@ def to_reference(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {reference_key(k): _to_reference(k, v) for k, v in state.items()}
 
 
+SHOWN_KEYS = 3  # offending keys named per kind in a mismatch error (the count is always given)
+
+
+def _first_few(items: list[str], sep: str) -> str:
+    shown = sep.join(items[:SHOWN_KEYS])
+    return shown + (f"{sep}... ({len(items) - SHOWN_KEYS} more)" if len(items) > SHOWN_KEYS else "")
+
+
 def convert_state_dict(ref_state: Mapping[str, torch.Tensor], model: SGN) -> dict[str, torch.Tensor]:
     """Reference state dict -> ours for ``model``; raises ValueError listing every missing / unexpected key."""
     own = model.state_dict()
@@ -121,9 +133,9 @@ def convert_state_dict(ref_state: Mapping[str, torch.Tensor], model: SGN) -> dic
             bad_shape.append(f"{r}: {tuple(ref_state[r].shape)} does not fit {k} {tuple(own[k].shape)}")
         out[k] = t.to(own[k].dtype)
     if unexpected or missing or bad_shape:
-        lines = [f"{len(unexpected)} unexpected key(s): {', '.join(unexpected)}" if unexpected else "",
-                 f"{len(missing)} missing key(s): {', '.join(missing)}" if missing else "",
-                 f"{len(bad_shape)} shape mismatch(es): {'; '.join(bad_shape)}" if bad_shape else ""]
+        lines = [f"{len(unexpected)} unexpected key(s): {_first_few(unexpected, ', ')}" if unexpected else "",
+                 f"{len(missing)} missing key(s): {_first_few(missing, ', ')}" if missing else "",
+                 f"{len(bad_shape)} shape mismatch(es): {_first_few(bad_shape, '; ')}" if bad_shape else ""]
         raise ValueError("checkpoint does not match the model: " + " | ".join(x for x in lines if x))
     model.load_state_dict(out, strict=True)
     return out
@@ -162,12 +174,10 @@ def infer_config(ref_state: Mapping[str, torch.Tensor]) -> dict[str, Any]:
 
 
 def _load(path: str) -> dict[str, torch.Tensor]:
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = safe_load(path)
     state = ckpt.get("state_dict", ckpt) if isinstance(ckpt, dict) else None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise ValueError(f"{path} holds no state dict (expected a dict of tensors or {{'state_dict': ...}})")
+    if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path} holds no state dict (expected a dict of tensors or {{'state_dict': ...}})")
     return {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
 
 
@@ -177,18 +187,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="our config (YAML) of the model; default: inferred from the checkpoint")
     parser.add_argument("--ignore-prefix", action="append", default=[],
                         help="drop reference keys with this prefix (repeatable), e.g. auxiliary heads not in SGN")
+    parser.add_argument("--force", action="store_true", help="replace OUT if it exists")
 
 
 def run(args: argparse.Namespace) -> int:
+    out = os.path.abspath(args.output)
+    if os.path.isdir(out):
+        raise IsADirectoryError(21, "is a folder, expected the output file path", args.output)
+    if os.path.exists(out) and not args.force:
+        raise FileExistsError(17, "exists; pass --force to replace it", args.output)
+    if os.path.exists(out) and os.path.samefile(out, args.input):
+        raise ValueError(f"{args.output}: the output would replace the input")
     ref = _load(args.input)
     for prefix in args.ignore_prefix:
         ref = {k: v for k, v in ref.items() if not k.startswith(prefix)}
     cfg = load_config(args.config) if args.config else infer_config(ref)
     model = build_model(cfg)
     state = convert_state_dict(ref, model)
-    out_dir = os.path.dirname(os.path.abspath(args.output))
-    os.makedirs(out_dir, exist_ok=True)
-    torch.save({"format": "sgn-checkpoint", "version": 1, "model": state, "config": cfg,
-                "extra": {"converted_from": os.path.abspath(args.input)}}, args.output)
+    atomic_save({"format": "sgn-checkpoint", "version": 1, "model": state, "config": cfg,
+                 "extra": {"converted_from": os.path.abspath(args.input)}}, out)
     log.info("converted %d tensors: %s -> %s", len(state), args.input, args.output)
     return 0

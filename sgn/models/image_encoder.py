@@ -189,11 +189,15 @@ class ImageEncoder(nn.Module):
 
 def load_backbone_weights(backbone: ResNet, path: str) -> None:
     """Load a torchvision (or mmcv-wrapped) ResNet checkpoint from a local file."""
+    from sgn.models.serialization import CheckpointError, safe_load
+
     if not os.path.isfile(path):
         raise FileNotFoundError(f"pretrained backbone weights not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = safe_load(path, what="pretrained backbone weights")
     if isinstance(state, dict) and "state_dict" in state:
         state = state["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"pretrained backbone weights {path} hold no state dict of tensors")
     state = {k[len("backbone."):] if k.startswith("backbone.") else k: v for k, v in state.items()}
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     own = backbone.state_dict()

@@ -79,6 +79,16 @@ def _frame_name(stem: str) -> str:
     return f"{int(stem):06d}" if stem.isdigit() else stem
 
 
+def _left_image(folder: Path, stem: str) -> Path:
+    """The left image a depth map belongs to (its size must be the map's)."""
+    names = [f"{stem}.png"] + ([f"{int(stem):010d}.png", f"{int(stem):06d}.png"] if stem.isdigit() else [])
+    for name in names:
+        if (folder / name).is_file():
+            return folder / name
+    raise FileNotFoundError(f"{folder / names[0]}: left image of depth map {stem}.npy not found "
+                            "(needed to check the map's size)")
+
+
 def _one_frame(item: tuple[dict, Path, dict]) -> int:
     """Depth (SGBM) and pseudo-lidar of one frame; 1 if written, 0 if already done."""
     from sgn.data import io
@@ -99,7 +109,8 @@ def _one_frame(item: tuple[dict, Path, dict]) -> int:
     else:
         if not opt["force"] and lpath.is_file():
             return 0
-        depth = io.read_depth(src)
+        image = _left_image(job["left"], src.stem)
+        depth = io.read_depth(src, io.read_image(image).shape)
         if opt["disparity"]:
             depth = disparity_to_depth(depth, job["bf"])
     io.write_points(lpath, depth_to_points(depth, job["P2"], job["Tr"], opt["max_z"]))

@@ -19,12 +19,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=["tiny", "small", "full"], default="small",
                         help="tiny: 64x64x8 grid, 64x192 images; small: 128x128x16, 96x320; full: 256x256x32, 376x1241")
     parser.add_argument("--keyframe-every", type=int, default=None, help="override the preset (default 5)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace sequences that already exist under OUT (their old files are deleted)")
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sgn.data.synthetic import make_synthetic_dataset
+    from sgn.data.synthetic import check_sequence_name, make_synthetic_dataset
 
     if args.frames < 1:
         raise ValueError(f"--frames must be >= 1, got {args.frames}")
@@ -34,9 +36,16 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--keyframe-every must be >= 1, got {args.keyframe_every}")
         overrides["keyframe_every"] = args.keyframe_every
     seqs = [s.zfill(2) if s.isdigit() else s for s in args.sequences]
+    for seq in seqs:
+        check_sequence_name(seq)
+    if len(set(seqs)) != len(seqs):
+        raise ValueError(f"--sequences names a sequence twice: {' '.join(args.sequences)}")
+    if args.out.exists() and not args.out.is_dir():
+        raise NotADirectoryError(20, "is a file, expected the output folder", str(args.out))
     t0 = time.perf_counter()
     with tqdm(total=len(seqs) * args.frames, unit="frame", desc="synthetic") as bar:
-        make_synthetic_dataset(args.out, seqs, args.frames, args.seed, args.preset, progress=bar.update, **overrides)
+        make_synthetic_dataset(args.out, seqs, args.frames, args.seed, args.preset, progress=bar.update,
+                               overwrite=args.force, **overrides)
     dt = time.perf_counter() - t0
     log.info("wrote %d sequence(s) x %d frames to %s in %.1f s (%.2f s/frame); data config: %s",
              len(seqs), args.frames, args.out / "dataset", dt, dt / (len(seqs) * args.frames), args.out / "synthetic.yaml")
