@@ -1,14 +1,8 @@
-// The op schemas of the sgn extension, in one place, and their CPU kernels.
+// The op schemas of the sgn extension, in one place. Each op family registers its own
+// kernels beside its code (TORCH_LIBRARY_IMPL(sgn, CPU | CUDA) in *_cpu.cpp / *_cuda.cu).
 // Python autograd wrappers live in sgn/sparse/functional.py.
+#include <ATen/Parallel.h>
 #include <torch/library.h>
-
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
-#include "conv/conv.h"
-#include "hash/coord_hash.h"
-#include "scatter/scatter.h"
 
 #include <Python.h>
 
@@ -46,20 +40,6 @@ TORCH_LIBRARY(sgn, m) {
   m.def("scatter_sum(Tensor src, Tensor index, int dim_size) -> Tensor");
   m.def("scatter_count(Tensor index, int dim_size) -> Tensor");
   m.def("scatter_max(Tensor src, Tensor index, int dim_size) -> (Tensor, Tensor)");
-}
-
-TORCH_LIBRARY_IMPL(sgn, CPU, m) {
-  m.impl("hash_build", &sgn::hash_build);
-  m.impl("hash_query", &sgn::hash_query);
-  m.impl("unique_coords", &sgn::unique_coords_cpu);
-  m.impl("subm_map", &sgn::subm_map_cpu);
-  m.impl("conv_map", &sgn::conv_map_cpu);
-  m.impl("invert_map", &sgn::invert_map_cpu);
-  m.impl("conv_forward", &sgn::conv_forward_cpu);
-  m.impl("conv_weight_grad", &sgn::conv_weight_grad_cpu);
-  m.impl("scatter_sum", &sgn::scatter_sum_cpu);
-  m.impl("scatter_count", &sgn::scatter_count_cpu);
-  m.impl("scatter_max", &sgn::scatter_max_cpu);
 }
 
 // `import sgn._C` loads this library, which registers the ops above; the module itself is empty.

@@ -1,6 +1,10 @@
 // Kernel maps on the CPU: for every output site and kernel offset, the input row it reads.
 //   nbr [N_out, K] int32, -1 where the neighbour is inactive; offsets in weight order.
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
 #include "conv/conv.h"
+#include "conv/map_rules.h"
 #include "hash/coord_hash.h"
 
 #include <algorithm>
@@ -9,12 +13,33 @@
 
 namespace sgn {
 
-namespace {
 void check_triple(at::IntArrayRef v, const char* name, int64_t min_value) {
   TORCH_CHECK(v.size() == 3, "sgn: ", name, " must have 3 entries, got ", v.size());
   for (auto x : v) TORCH_CHECK(x >= min_value, "sgn: ", name, " entries must be >= ", min_value, ", got ", v);
 }
-}  // namespace
+
+void check_subm_args(const at::Tensor& coords, at::IntArrayRef kernel_size, at::IntArrayRef dilation) {
+  check_coords(coords);
+  check_triple(kernel_size, "kernel_size", 1);
+  check_triple(dilation, "dilation", 1);
+  for (auto k : kernel_size) TORCH_CHECK(k % 2 == 1, "sgn: submanifold conv needs odd kernel_size, got ", kernel_size);
+}
+
+void check_conv_map_args(const at::Tensor& coords, at::IntArrayRef kernel_size, at::IntArrayRef stride,
+                         at::IntArrayRef padding, at::IntArrayRef dilation, at::IntArrayRef out_shape) {
+  check_coords(coords);
+  check_triple(kernel_size, "kernel_size", 1);
+  check_triple(stride, "stride", 1);
+  check_triple(padding, "padding", 0);
+  check_triple(dilation, "dilation", 1);
+  check_triple(out_shape, "out_shape", 1);
+}
+
+void check_map(const at::Tensor& nbr) {
+  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
+  SGN_CHECK_DIM(nbr, 2, "nbr");
+  SGN_CHECK_CONTIG(nbr, "nbr");
+}
 
 namespace {
 
@@ -52,13 +77,10 @@ SortedCoords sort_coords(const at::Tensor& coords, const Grid& g) {
 // offset's key delta: a linear, cache-friendly walk instead of one hash probe per pair.
 at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape, int64_t batch_size,
                         at::IntArrayRef kernel_size, at::IntArrayRef dilation) {
-  check_coords(coords);
-  check_triple(kernel_size, "kernel_size", 1);
-  check_triple(dilation, "dilation", 1);
-  for (auto k : kernel_size) TORCH_CHECK(k % 2 == 1, "sgn: submanifold conv needs odd kernel_size, got ", kernel_size);
-  Grid g(batch_size, spatial_shape);
+  check_subm_args(coords, kernel_size, dilation);
+  const Grid g = make_grid(batch_size, spatial_shape);
   const int64_t n = coords.size(0);
-  const std::vector<int64_t> off = kernel_offsets(kernel_size, dilation, true);
+  const std::vector<int64_t> off = kernel_offsets(make_kernel(kernel_size, dilation, true));
   const int64_t K = (int64_t)off.size() / 3, centre = K / 2;
   auto nbr = at::full({n, K}, -1, at::kInt);
   if (n == 0) return nbr;
@@ -104,38 +126,22 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
                                                 int64_t batch_size, at::IntArrayRef kernel_size,
                                                 at::IntArrayRef stride, at::IntArrayRef padding,
                                                 at::IntArrayRef dilation, at::IntArrayRef out_shape) {
-  check_coords(coords);
-  check_triple(kernel_size, "kernel_size", 1);
-  check_triple(stride, "stride", 1);
-  check_triple(padding, "padding", 0);
-  check_triple(dilation, "dilation", 1);
-  check_triple(out_shape, "out_shape", 1);
-  Grid g(batch_size, spatial_shape), go(batch_size, out_shape);
+  check_conv_map_args(coords, kernel_size, stride, padding, dilation, out_shape);
+  const Grid g = make_grid(batch_size, spatial_shape), go = make_grid(batch_size, out_shape);
   const int64_t n = coords.size(0);
-  const std::vector<int64_t> off = kernel_offsets(kernel_size, dilation, false);
+  const std::vector<int64_t> off = kernel_offsets(make_kernel(kernel_size, dilation, false));
   const int64_t K = (int64_t)off.size() / 3;
   if (n == 0) return {at::empty({0, 4}, at::kInt), at::empty({0, K}, at::kInt)};
   const SortedCoords s = sort_coords(coords, g);
   const int64_t* keys = s.keys.data();
   const int32_t* c = coords.data_ptr<int32_t>();
-  const int64_t st[3] = {stride[0], stride[1], stride[2]}, pd[3] = {padding[0], padding[1], padding[2]};
-  // Candidate outputs: o = (p + pad - k*d) / stride where divisible and inside the output grid;
-  // de-duplicated with a hash set and radix-sorted, so output sites come out in (b, x, y, z) order.
+  const ConvGeometry cg{{stride[0], stride[1], stride[2]}, {padding[0], padding[1], padding[2]}};
+  // Candidate outputs, de-duplicated with a hash set and radix-sorted, so output sites come
+  // out in (b, x, y, z) order.
   std::vector<int64_t> cand(n * K);
   at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i) {
-      const int32_t* p = c + 4 * i;
-      for (int64_t k = 0; k < K; ++k) {
-        int64_t o[3];
-        bool ok = true;
-        for (int d = 0; d < 3 && ok; ++d) {
-          const int64_t num = p[1 + d] + pd[d] - off[3 * k + d];
-          ok = num >= 0 && num % st[d] == 0;
-          o[d] = ok ? num / st[d] : 0;
-        }
-        cand[i * K + k] = ok && go.inside(o[0], o[1], o[2]) ? go.key(p[0], o[0], o[1], o[2]) : -1;
-      }
-    }
+    for (int64_t i = a; i < b; ++i)
+      for (int64_t k = 0; k < K; ++k) cand[i * K + k] = candidate_output_key(c + 4 * i, &off[3 * k], cg, go);
   });
   std::vector<int64_t> out_keys = sorted_unique(cand.data(), n * K, go.num_keys());
   const int64_t m_out = (int64_t)out_keys.size();
@@ -151,12 +157,8 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
     for (int64_t k = 0; k < K; ++k) {
       int64_t j = -1;
       for (int64_t r = a; r < b; ++r) {
-        const int32_t* o = oc + 4 * r;
-        const int64_t x = o[1] * st[0] - pd[0] + off[3 * k];
-        const int64_t y = o[2] * st[1] - pd[1] + off[3 * k + 1];
-        const int64_t z = o[3] * st[2] - pd[2] + off[3 * k + 2];
-        if (!g.inside(x, y, z)) continue;
-        const int64_t target = g.key(o[0], x, y, z);
+        const int64_t target = input_site_key(oc + 4 * r, &off[3 * k], cg, g);
+        if (target < 0) continue;
         if (j < 0) j = std::lower_bound(keys, keys + n, target) - keys;
         while (keys[j] < target) ++j;
         if (keys[j] == target) m[r * K + k] = (int32_t)s.row(j);
@@ -167,10 +169,7 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
 }
 
 at::Tensor invert_map_cpu(const at::Tensor& nbr, int64_t n_in) {
-  SGN_CHECK_CPU(nbr, "nbr");
-  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
-  SGN_CHECK_DIM(nbr, 2, "nbr");
-  SGN_CHECK_CONTIG(nbr, "nbr");
+  check_map(nbr);
   const int64_t n_out = nbr.size(0), K = nbr.size(1);
   auto out = at::full({n_in, K}, -1, at::kInt);
   const int32_t* m = nbr.data_ptr<int32_t>();
@@ -190,3 +189,9 @@ at::Tensor invert_map_cpu(const at::Tensor& nbr, int64_t n_in) {
 }
 
 }  // namespace sgn
+
+TORCH_LIBRARY_IMPL(sgn, CPU, m) {
+  m.impl("subm_map", &sgn::subm_map_cpu);
+  m.impl("conv_map", &sgn::conv_map_cpu);
+  m.impl("invert_map", &sgn::invert_map_cpu);
+}

@@ -12,14 +12,59 @@
 #include <omp.h>
 #endif
 
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
 #include "conv/conv.h"
+#include "conv/conv_rules.h"
+#include "conv/im2col_gemm.h"
 
 namespace sgn {
+
+void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
+                     const at::Tensor& nbr, int64_t centre) {
+  SGN_CHECK_DIM(x, 2, "features");
+  SGN_CHECK_DIM(weight, 3, "weight");
+  check_map(nbr);
+  SGN_CHECK_CONTIG(x, "features");
+  SGN_CHECK_CONTIG(weight, "weight");
+  SGN_CHECK_SAME_DEVICE(x, weight, "features", "weight");
+  SGN_CHECK_SAME_DEVICE(x, nbr, "features", "nbr");
+  TORCH_CHECK(x.scalar_type() == weight.scalar_type(), "sgn: features (", x.scalar_type(), ") and weight (",
+              weight.scalar_type(), ") must have the same dtype");
+  TORCH_CHECK(weight.size(0) == nbr.size(1), "sgn: weight has ", weight.size(0), " offsets, nbr has ", nbr.size(1));
+  TORCH_CHECK(x.size(1) == weight.size(1), "sgn: features have ", x.size(1), " channels, weight expects ",
+              weight.size(1));
+  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
+  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
+  if (bias.has_value() && bias->defined()) {
+    const int64_t cout = weight.size(2);
+    TORCH_CHECK(bias->dim() == 1 && bias->size(0) == cout, "sgn: bias must be [", cout, "], got ", bias->sizes());
+    TORCH_CHECK(bias->scalar_type() == x.scalar_type(), "sgn: bias dtype ", bias->scalar_type(), " != ",
+                x.scalar_type());
+    SGN_CHECK_SAME_DEVICE(x, *bias, "features", "bias");
+  }
+}
+
+void check_weight_grad_args(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
+                            int64_t centre) {
+  SGN_CHECK_DIM(x, 2, "features");
+  SGN_CHECK_DIM(grad_out, 2, "grad_out");
+  check_map(nbr);
+  SGN_CHECK_CONTIG(x, "features");
+  SGN_CHECK_CONTIG(grad_out, "grad_out");
+  SGN_CHECK_SAME_DEVICE(x, grad_out, "features", "grad_out");
+  SGN_CHECK_SAME_DEVICE(x, nbr, "features", "nbr");
+  TORCH_CHECK(x.scalar_type() == grad_out.scalar_type(), "sgn: features (", x.scalar_type(), ") and grad_out (",
+              grad_out.scalar_type(), ") must have the same dtype");
+  TORCH_CHECK(grad_out.size(0) == nbr.size(0), "sgn: grad_out has ", grad_out.size(0), " rows, nbr ", nbr.size(0));
+  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
+  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
+}
 
 namespace {
 
 constexpr int64_t kTileRows = 256;     // output rows per tile of the GEMM path
-constexpr int64_t kGradChunk = 4096;   // output rows per partial weight gradient
 
 template <typename T>
 inline at::Tensor view(const T* p, int64_t r, int64_t c) {
@@ -67,26 +112,6 @@ void run_chunks(int64_t n, const F& f) {
     }
   }
   if (err) std::rethrow_exception(err);
-}
-
-void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& nbr, int64_t centre) {
-  SGN_CHECK_CPU(x, "features");
-  SGN_CHECK_CPU(weight, "weight");
-  SGN_CHECK_CPU(nbr, "nbr");
-  SGN_CHECK_DIM(x, 2, "features");
-  SGN_CHECK_DIM(weight, 3, "weight");
-  SGN_CHECK_DIM(nbr, 2, "nbr");
-  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
-  SGN_CHECK_CONTIG(x, "features");
-  SGN_CHECK_CONTIG(weight, "weight");
-  SGN_CHECK_CONTIG(nbr, "nbr");
-  TORCH_CHECK(x.scalar_type() == weight.scalar_type(), "sgn: features (", x.scalar_type(), ") and weight (",
-              weight.scalar_type(), ") must have the same dtype");
-  TORCH_CHECK(weight.size(0) == nbr.size(1), "sgn: weight has ", weight.size(0), " offsets, nbr has ", nbr.size(1));
-  TORCH_CHECK(x.size(1) == weight.size(1), "sgn: features have ", x.size(1), " channels, weight expects ",
-              weight.size(1));
-  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
-  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
 }
 
 bool use_fused(int64_t cin, int64_t cout, int64_t algo) {
@@ -413,18 +438,62 @@ void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr,
   });
 }
 
+// ------------------------------------------- the CUDA kernels' element code, on the host
+// algo 3 / 4: slow, but CPU tests run exactly what the GPU kernels compute per element.
+template <typename scalar_t>
+void forward_rules_fused(const scalar_t* x, const scalar_t* w, const scalar_t* bias, const int32_t* nbr,
+                         scalar_t* out, int64_t n_out, int64_t K, int64_t cin, int64_t cout, bool reverse) {
+  using acc_t = at::opmath_type<scalar_t>;
+  at::parallel_for(0, n_out, 256, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i)
+      for (int64_t c = 0; c < cout; ++c)
+        out[i * cout + c] = (scalar_t)fused_output<scalar_t, acc_t>(x, w, bias, nbr, i, c, K, cin, cout, reverse);
+  });
+}
+
+template <typename scalar_t>
+void weight_grad_rules_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr, scalar_t* gw, int64_t n_out,
+                             int64_t K, int64_t cin, int64_t cout) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk, wsize = K * cin * cout;
+  std::vector<acc_t> partial(n_chunks * wsize);
+  at::parallel_for(0, n_chunks * wsize, 64, [&](int64_t a, int64_t b) {
+    for (int64_t e = a; e < b; ++e) {
+      const int64_t ch = e / wsize, q = e % wsize, k = q / (cin * cout), ci = (q / cout) % cin, c = q % cout;
+      const int64_t r0 = ch * kGradChunk, r1 = std::min(n_out, r0 + kGradChunk);
+      partial[e] = wgrad_partial<scalar_t, acc_t>(x, g, nbr, r0, r1, k, ci, c, K, cin, cout);
+    }
+  });
+  for (int64_t q = 0; q < wsize; ++q) gw[q] = (scalar_t)sum_partials(partial.data(), n_chunks, wsize, q);
+}
+
+// The host twin of the CUDA gather kernel.
+void gather_rules(const at::Tensor& x, const at::Tensor& nbr, at::Tensor& col, int64_t r0, bool reverse) {
+  const int64_t rows = col.size(0), width = col.size(1), K = nbr.size(1), cin = x.size(1);
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_gather_rules", [&] {
+    const scalar_t* xp = x.data_ptr<scalar_t>();
+    const int32_t* mp = nbr.data_ptr<int32_t>();
+    scalar_t* cp = col.data_ptr<scalar_t>();
+    at::parallel_for(0, rows, 64, [&](int64_t a, int64_t b) {
+      for (int64_t r = a; r < b; ++r)
+        for (int64_t q = 0; q < width; ++q) cp[r * width + q] = gathered(xp, mp, r0, r, q, K, cin, reverse);
+    });
+  });
+}
+
 }  // namespace
 
 at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                             const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse) {
-  check_conv_args(x, weight, nbr, centre);
+  check_conv_args(x, weight, bias, nbr, centre);
+  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
-  if (bias.has_value() && bias->defined()) {
-    b = bias->contiguous();
-    TORCH_CHECK(b.dim() == 1 && b.size(0) == cout, "sgn: bias must be [", cout, "], got ", b.sizes());
-    TORCH_CHECK(b.scalar_type() == x.scalar_type(), "sgn: bias dtype ", b.scalar_type(), " != ", x.scalar_type());
-  }
+  if (bias.has_value() && bias->defined()) b = bias->contiguous();
+  if (algo == 4)
+    return im2col_forward(x, weight, b, n_out, centre, reverse, [&](at::Tensor& col, int64_t r0, bool rev) {
+      gather_rules(x, nbr, col, r0, rev);
+    });
   auto out = at::empty({n_out, cout}, x.options());
   if (n_out == 0) return out;
   const bool fused = use_fused(cin, cout, algo);
@@ -434,6 +503,7 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
     const scalar_t* bp = b.defined() ? b.data_ptr<scalar_t>() : nullptr;
     const int32_t* mp = nbr.data_ptr<int32_t>();
     scalar_t* op = out.data_ptr<scalar_t>();
+    if (algo == 3) return forward_rules_fused<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, reverse);
     if (!fused) {
       forward_gemm<scalar_t>(xp, wp, bp, mp, op, n_out, K, cin, cout, centre, reverse);
       return;
@@ -450,20 +520,21 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
 
 at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
                                 int64_t centre, int64_t algo) {
-  SGN_CHECK_CPU(grad_out, "grad_out");
-  SGN_CHECK_DIM(grad_out, 2, "grad_out");
-  SGN_CHECK_CONTIG(grad_out, "grad_out");
-  SGN_CHECK_CONTIG(x, "features");
-  SGN_CHECK_DTYPE(nbr, at::kInt, "nbr");
-  SGN_CHECK_CONTIG(nbr, "nbr");
-  TORCH_CHECK(grad_out.size(0) == nbr.size(0), "sgn: grad_out has ", grad_out.size(0), " rows, nbr ", nbr.size(0));
-  TORCH_CHECK(x.scalar_type() == grad_out.scalar_type(), "sgn: features and grad_out dtypes differ");
+  check_weight_grad_args(x, grad_out, nbr, centre);
+  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
+  if (algo == 4)
+    return im2col_weight_grad(x, grad_out, K, centre, [&](at::Tensor& col, int64_t r0, bool rev) {
+      gather_rules(x, nbr, col, r0, rev);
+    });
   auto gw = at::zeros({K, cin, cout}, x.options());
   if (n_out == 0) return gw;
   const bool fused = use_fused(cin, cout, algo);
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_conv_weight_grad", [&] {
-    if (fused)
+    if (algo == 3)
+      weight_grad_rules_fused<scalar_t>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(),
+                                        nbr.data_ptr<int32_t>(), gw.data_ptr<scalar_t>(), n_out, K, cin, cout);
+    else if (fused)
       weight_grad_fused<scalar_t>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(), nbr.data_ptr<int32_t>(),
                                   gw.data_ptr<scalar_t>(), n_out, K, cin, cout);
     else
@@ -474,3 +545,8 @@ at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out,
 }
 
 }  // namespace sgn
+
+TORCH_LIBRARY_IMPL(sgn, CPU, m) {
+  m.impl("conv_forward", &sgn::conv_forward_cpu);
+  m.impl("conv_weight_grad", &sgn::conv_weight_grad_cpu);
+}

@@ -1,6 +1,9 @@
 // Coordinate hashing on the CPU: table build and query, unique_coords, radix sort.
 #include "hash/coord_hash.h"
 
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
 #include <algorithm>
 #include <atomic>
 #include <cstring>
@@ -75,7 +78,6 @@ std::vector<int64_t> pack_coords(const at::Tensor& coords, const Grid& g) {
 }
 
 void check_coords(const at::Tensor& coords) {
-  SGN_CHECK_CPU(coords, "coords");
   SGN_CHECK_DTYPE(coords, at::kInt, "coords");
   SGN_CHECK_DIM(coords, 2, "coords");
   TORCH_CHECK(coords.size(1) == 4, "sgn: coords must be [N, 4] (b, x, y, z), got ", coords.sizes());
@@ -85,10 +87,23 @@ void check_coords(const at::Tensor& coords) {
 
 // ---------------------------------------------------------------------------- ops
 
-std::tuple<at::Tensor, at::Tensor> hash_build(const at::Tensor& keys, int64_t capacity) {
-  SGN_CHECK_CPU(keys, "keys");
+void check_hash_keys(const at::Tensor& keys) {
   SGN_CHECK_DTYPE(keys, at::kLong, "keys");
   SGN_CHECK_DIM(keys, 1, "keys");
+}
+
+void check_hash_table(const at::Tensor& table_keys, const at::Tensor& table_vals, const at::Tensor& queries) {
+  SGN_CHECK_DTYPE(table_keys, at::kLong, "table_keys");
+  SGN_CHECK_DTYPE(table_vals, at::kInt, "table_vals");
+  SGN_CHECK_DTYPE(queries, at::kLong, "queries");
+  SGN_CHECK_SAME_DEVICE(table_keys, queries, "table_keys", "queries");
+  SGN_CHECK_SAME_DEVICE(table_vals, queries, "table_vals", "queries");
+  const int64_t cap = table_keys.numel();
+  TORCH_CHECK(cap > 0 && (cap & (cap - 1)) == 0 && table_vals.numel() == cap, "sgn: malformed hash table");
+}
+
+std::tuple<at::Tensor, at::Tensor> hash_build_cpu(const at::Tensor& keys, int64_t capacity) {
+  check_hash_keys(keys);
   auto k = keys.contiguous();
   TORCH_CHECK(k.numel() == 0 || k.min().item<int64_t>() >= 0, "sgn: hash keys must be non-negative");
   OwnedHashTable h(k.numel(), capacity);
@@ -97,12 +112,9 @@ std::tuple<at::Tensor, at::Tensor> hash_build(const at::Tensor& keys, int64_t ca
   return {h.keys, h.vals};
 }
 
-at::Tensor hash_query(const at::Tensor& table_keys, const at::Tensor& table_vals, const at::Tensor& queries) {
-  SGN_CHECK_DTYPE(table_keys, at::kLong, "table_keys");
-  SGN_CHECK_DTYPE(table_vals, at::kInt, "table_vals");
-  SGN_CHECK_DTYPE(queries, at::kLong, "queries");
+at::Tensor hash_query_cpu(const at::Tensor& table_keys, const at::Tensor& table_vals, const at::Tensor& queries) {
+  check_hash_table(table_keys, table_vals, queries);
   const int64_t cap = table_keys.numel();
-  TORCH_CHECK(cap > 0 && (cap & (cap - 1)) == 0 && table_vals.numel() == cap, "sgn: malformed hash table");
   auto tk = table_keys.contiguous(), tv = table_vals.contiguous(), q = queries.contiguous();
   HashTable t{tk.data_ptr<int64_t>(), tv.data_ptr<int32_t>(), (uint64_t)(cap - 1)};
   auto out = at::empty({q.numel()}, at::kInt);
@@ -126,7 +138,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> unique_coords_cpu(const at::Tenso
       TORCH_CHECK(c[4 * i + d] >= 0, "sgn: unique_coords needs non-negative coords, row ", i);
       ext[d] = std::max<int64_t>(ext[d], c[4 * i + d] + 1);
     }
-  Grid g(ext[0], {ext[1], ext[2], ext[3]});
+  const Grid g = make_grid(ext[0], {ext[1], ext[2], ext[3]});
   std::vector<int64_t> keys = pack_coords(coords, g);
   OwnedHashTable h(n);
   HashTable& t = h.table;
@@ -159,3 +171,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> unique_coords_cpu(const at::Tenso
 }
 
 }  // namespace sgn
+
+TORCH_LIBRARY_IMPL(sgn, CPU, m) {
+  m.impl("hash_build", &sgn::hash_build_cpu);
+  m.impl("hash_query", &sgn::hash_query_cpu);
+  m.impl("unique_coords", &sgn::unique_coords_cpu);
+}

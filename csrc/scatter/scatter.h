@@ -1,9 +1,13 @@
 // Scatter reductions: src [N, C] rows into dim_size slots by index [N] (int64).
+// CPU in scatter_cpu.cpp, CUDA in scatter_cuda.cu; the reducers in reducer.h.
 #pragma once
 
-#include "common.h"
+#include "common/checks.h"
 
 namespace sgn {
+
+void check_scatter_args(const at::Tensor& src, const at::Tensor& index, int64_t dim_size);
+void check_scatter_index(const at::Tensor& index, int64_t dim_size);
 
 at::Tensor scatter_count_cpu(const at::Tensor& index, int64_t dim_size);
 at::Tensor scatter_sum_cpu(const at::Tensor& src, const at::Tensor& index, int64_t dim_size);

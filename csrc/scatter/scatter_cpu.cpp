@@ -1,14 +1,31 @@
-// Scatter reductions on the CPU. Rows are grouped by slot with a stable counting sort,
-// then every slot is reduced over its rows in their original order, slots in parallel:
+// Scatter reductions on the CPU. Rows are grouped by slot with a stable counting sort, then
+// slots are reduced in parallel with the reducers of reducer.h, channels side by side:
 // deterministic, no atomics, and the first row wins ties of a max.
 #include <ATen/OpMathType.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
 
-#include <limits>
+#include <vector>
 
-#include "common.h"
+#include "scatter/reducer.h"
 #include "scatter/scatter.h"
 
 namespace sgn {
+
+void check_scatter_index(const at::Tensor& index, int64_t dim_size) {
+  SGN_CHECK_DIM(index, 1, "index");
+  SGN_CHECK_DTYPE(index, at::kLong, "index");
+  SGN_CHECK_CONTIG(index, "index");
+  TORCH_CHECK(dim_size >= 0, "sgn: dim_size must be >= 0, got ", dim_size);
+}
+
+void check_scatter_args(const at::Tensor& src, const at::Tensor& index, int64_t dim_size) {
+  SGN_CHECK_DIM(src, 2, "src");
+  SGN_CHECK_CONTIG(src, "src");
+  check_scatter_index(index, dim_size);
+  SGN_CHECK_SAME_DEVICE(src, index, "src", "index");
+  TORCH_CHECK(index.size(0) == src.size(0), "sgn: index has ", index.size(0), " entries for ", src.size(0), " rows");
+}
 
 namespace {
 
@@ -31,28 +48,32 @@ Groups group_rows(const int64_t* index, int64_t n, int64_t m) {
   return g;
 }
 
-void check_scatter_args(const at::Tensor& src, const at::Tensor& index, int64_t dim_size) {
-  SGN_CHECK_CPU(src, "src");
-  SGN_CHECK_CPU(index, "index");
-  SGN_CHECK_DIM(src, 2, "src");
-  SGN_CHECK_DIM(index, 1, "index");
-  SGN_CHECK_DTYPE(index, at::kLong, "index");
-  SGN_CHECK_CONTIG(src, "src");
-  SGN_CHECK_CONTIG(index, "index");
-  TORCH_CHECK(index.size(0) == src.size(0), "sgn: index has ", index.size(0), " entries for ", src.size(0), " rows");
-  TORCH_CHECK(dim_size >= 0, "sgn: dim_size must be >= 0, got ", dim_size);
+// Reduces every slot with one reducer per channel; write(m, j, reducer) stores the result.
+template <template <typename, typename> class Reducer, typename scalar_t, typename Write>
+void reduce_groups(const Groups& g, const scalar_t* src, int64_t n, int64_t c, int64_t dim_size, const Write& write) {
+  using R = Reducer<scalar_t, at::opmath_type<scalar_t>>;
+  at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
+    std::vector<R> red(c);
+    for (int64_t m = a; m < b; ++m) {
+      for (auto& r : red) r.init(n);
+      for (int64_t p = g.ptr[m]; p < g.ptr[m + 1]; ++p) {
+        const int64_t row = g.rows[p];
+        const scalar_t* s = src + row * c;
+        for (int64_t j = 0; j < c; ++j) red[j].add(s[j], row);
+      }
+      for (int64_t j = 0; j < c; ++j) write(m, j, red[j]);
+    }
+  });
 }
 
 }  // namespace
 
 at::Tensor scatter_count_cpu(const at::Tensor& index, int64_t dim_size) {
-  SGN_CHECK_CPU(index, "index");
-  SGN_CHECK_DTYPE(index, at::kLong, "index");
-  auto idx = index.contiguous();
+  check_scatter_index(index, dim_size);
   auto out = at::zeros({dim_size}, at::kLong);
-  const int64_t* ip = idx.data_ptr<int64_t>();
+  const int64_t* ip = index.data_ptr<int64_t>();
   int64_t* op = out.data_ptr<int64_t>();
-  for (int64_t i = 0; i < idx.numel(); ++i) {
+  for (int64_t i = 0; i < index.numel(); ++i) {
     TORCH_CHECK(ip[i] >= 0 && ip[i] < dim_size, "sgn: index[", i, "] = ", ip[i], " is outside [0, ", dim_size, ")");
     ++op[ip[i]];
   }
@@ -66,20 +87,9 @@ at::Tensor scatter_sum_cpu(const at::Tensor& src, const at::Tensor& index, int64
   if (n == 0 || dim_size == 0) return out;
   Groups g = group_rows(index.data_ptr<int64_t>(), n, dim_size);
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_sum", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const scalar_t* s = src.data_ptr<scalar_t>();
     scalar_t* o = out.data_ptr<scalar_t>();
-    at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
-      std::vector<acc_t> acc(c);
-      for (int64_t m = a; m < b; ++m) {
-        std::fill(acc.begin(), acc.end(), acc_t(0));
-        for (int64_t p = g.ptr[m]; p < g.ptr[m + 1]; ++p) {
-          const scalar_t* r = s + g.rows[p] * c;
-          for (int64_t j = 0; j < c; ++j) acc[j] += (acc_t)r[j];
-        }
-        for (int64_t j = 0; j < c; ++j) o[m * c + j] = (scalar_t)acc[j];
-      }
-    });
+    reduce_groups<SumReducer>(g, src.data_ptr<scalar_t>(), n, c, dim_size,
+                              [&](int64_t m, int64_t j, const auto& r) { o[m * c + j] = r.value(); });
   });
   return out;
 }
@@ -93,25 +103,20 @@ std::tuple<at::Tensor, at::Tensor> scatter_max_cpu(const at::Tensor& src, const 
   if (n == 0 || dim_size == 0) return {out, arg};
   Groups g = group_rows(index.data_ptr<int64_t>(), n, dim_size);
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_max", [&] {
-    const scalar_t* s = src.data_ptr<scalar_t>();
     scalar_t* o = out.data_ptr<scalar_t>();
     int64_t* ap = arg.data_ptr<int64_t>();
-    at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
-      for (int64_t m = a; m < b; ++m) {
-        const int64_t p0 = g.ptr[m], p1 = g.ptr[m + 1];
-        if (p0 == p1) continue;
-        const scalar_t* first = s + g.rows[p0] * c;
-        for (int64_t j = 0; j < c; ++j) { o[m * c + j] = first[j]; ap[m * c + j] = g.rows[p0]; }
-        for (int64_t p = p0 + 1; p < p1; ++p) {
-          const int64_t row = g.rows[p];
-          const scalar_t* r = s + row * c;
-          for (int64_t j = 0; j < c; ++j)
-            if (r[j] > o[m * c + j]) { o[m * c + j] = r[j]; ap[m * c + j] = row; }
-        }
-      }
+    reduce_groups<MaxReducer>(g, src.data_ptr<scalar_t>(), n, c, dim_size, [&](int64_t m, int64_t j, const auto& r) {
+      o[m * c + j] = r.value();
+      ap[m * c + j] = r.arg;
     });
   });
   return {out, arg};
 }
 
 }  // namespace sgn
+
+TORCH_LIBRARY_IMPL(sgn, CPU, m) {
+  m.impl("scatter_sum", &sgn::scatter_sum_cpu);
+  m.impl("scatter_count", &sgn::scatter_count_cpu);
+  m.impl("scatter_max", &sgn::scatter_max_cpu);
+}

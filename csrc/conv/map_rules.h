@@ -1,0 +1,39 @@
+// Which sites a conv connects, per (site, offset): the rules both devices' map builders use.
+#pragma once
+
+#include <cstdint>
+
+#include "common/grid.h"
+#include "common/hd.h"
+
+namespace sgn {
+
+// Stride and padding of a (generalized) conv; a submanifold conv is stride 1, padding 0.
+struct ConvGeometry {
+  int64_t st[3], pd[3];
+};
+
+// The key (in the output grid go) of the output site that input site p = (b, x, y, z) reaches
+// through offset off, or -1: o = (p + pad - off) / stride where divisible and inside go.
+SGN_HD int64_t candidate_output_key(const int32_t* p, const int64_t* off, const ConvGeometry& cg, const Grid& go) {
+  int64_t o[3];
+  for (int d = 0; d < 3; ++d) {
+    const int64_t num = p[1 + d] + cg.pd[d] - off[d];
+    if (num < 0 || num % cg.st[d] != 0) return -1;
+    o[d] = num / cg.st[d];
+  }
+  return go.inside(o[0], o[1], o[2]) ? go.key(p[0], o[0], o[1], o[2]) : -1;
+}
+
+// The key (in the input grid g) of the input site that output site o reads through offset
+// off, or -1 when it falls outside g: o * stride - pad + off.
+SGN_HD int64_t input_site_key(const int32_t* o, const int64_t* off, const ConvGeometry& cg, const Grid& g) {
+  const int64_t x = o[1] * cg.st[0] - cg.pd[0] + off[0];
+  const int64_t y = o[2] * cg.st[1] - cg.pd[1] + off[1];
+  const int64_t z = o[3] * cg.st[2] - cg.pd[2] + off[2];
+  return g.inside(x, y, z) ? g.key(o[0], x, y, z) : -1;
+}
+
+constexpr ConvGeometry kSubmGeometry{{1, 1, 1}, {0, 0, 0}};
+
+}  // namespace sgn
