@@ -203,7 +203,10 @@ def run(args: argparse.Namespace) -> int:
         ref = {k: v for k, v in ref.items() if not k.startswith(prefix)}
     cfg = load_config(args.config) if args.config else infer_config(ref)
     model = build_model(cfg)
-    state = convert_state_dict(ref, model)
+    try:
+        state = convert_state_dict(ref, model)
+    except ValueError as exc:
+        raise ValueError(f"{args.input}: {exc}") from None
     atomic_save({"format": "sgn-checkpoint", "version": 1, "model": state, "config": cfg,
                  "extra": {"converted_from": os.path.abspath(args.input)}}, out)
     log.info("converted %d tensors: %s -> %s", len(state), args.input, args.output)

@@ -97,10 +97,13 @@ def safe_load(path: str | os.PathLike, map_location: Any = "cpu", what: str = "c
         text = str(exc)
         if "Weights only load failed" in text or "WeightsUnpickler" in text:
             m = _GLOBAL_RE.search(text)
-            found = f"the global {m.group(1)}" if m else "pickle instructions beyond plain data"
-            raise CheckpointError(
-                f"refusing to load {what} {path}: it holds {found}, not only tensors, containers, numbers "
-                f"and strings (checkpoints are loaded without running code from them)") from None
+            if m:
+                raise CheckpointError(
+                    f"refusing to load {what} {path}: it holds {m.group(1)}, not only tensors, containers, "
+                    "numbers and strings (checkpoints are loaded without running code from them)") from None
+            # an opcode the restricted unpickler does not take: garbage, or a pickle that is no torch file
+            raise CheckpointError(f"cannot read {what} {path} (corrupt or not a checkpoint of plain data; "
+                                  "it was read without running code from it)") from None
         raise CheckpointError(f"cannot read {what} {path} (corrupt or not a checkpoint): {_first_line(exc)}") from None
     except Exception as exc:  # whatever a foreign or truncated file makes the reader raise (struct.error, ...)
         raise CheckpointError(f"cannot read {what} {path} (corrupt or not a checkpoint): {_first_line(exc)}") from None

@@ -80,7 +80,7 @@ def test_resume_drops_log_records_after_the_checkpoint_and_fresh_runs_start_a_ne
         f.write(json.dumps({"type": "train", "global_iter": 2, "loss": -1.0}) + "\n")
     train(cfg, work, progress=False, resume="auto")
     assert [(r["global_iter"], r["loss"] >= 0) for r in _losses(work)] == [(1, True), (2, True)]
-    train(cfg, work, progress=False)
+    train(cfg, work, progress=False, force=True)  # a fresh run into a used work dir needs --force
     assert [r["global_iter"] for r in _losses(work)] == [1, 2]
 
 
