@@ -137,7 +137,7 @@ def _describe(diffs: list[tuple[str, Any, Any]], limit: int = 3) -> str:
 def check_checkpoint_fits(ckpt: Mapping[str, Any], cfg: Mapping[str, Any], path: str | os.PathLike) -> None:
     """Refuse a checkpoint trained for another class count, architecture or input geometry
     than the config's (keys absent from either config are not compared)."""
-    from sgn.engine.schema import config_differences
+    from sgn.engine.schema import DATA_DEFAULTS, config_differences, model_defaults
 
     ck_cfg = ckpt.get("config")
     if not isinstance(ck_cfg, Mapping):
@@ -149,7 +149,8 @@ def check_checkpoint_fits(ckpt: Mapping[str, Any], cfg: Mapping[str, Any], path:
     k_cfg = int(cfg["data"]["num_classes"])
     if k_ckpt is not None and k_ckpt != k_cfg:
         raise SGNUserError(f"checkpoint {path} was trained with {k_ckpt} classes but the config has {k_cfg}")
-    diffs = config_differences(_canonical(cfg), _canonical(ck_cfg), GEOMETRY_KEYS, ignore=GEOMETRY_FREE)
+    diffs = config_differences(_canonical(cfg), _canonical(ck_cfg), GEOMETRY_KEYS, ignore=GEOMETRY_FREE,
+                               defaults=DATA_DEFAULTS | model_defaults())
     if diffs:
         raise SGNUserError(f"checkpoint {path} was trained with another model or input geometry than the config: "
                            f"{_describe(diffs)}")

@@ -136,6 +136,25 @@ TRAIN_KEYS: dict[str, tuple[Check, str]] = {
 TOP_KEYS = ("name", "data", "model", "train")
 
 
+# what the dataset and the model use for keys a config leaves out (dotted), so that a key
+# spelled out with its default value compares equal to an absent one
+DATA_DEFAULTS: dict[str, Any] = {"data.frames": [0], "data.flip_prob": 0.0, "data.full_projection": False,
+                                 "data.crop_points": True, "data.with_labels": None, "data.splits": None,
+                                 "data.labels_dir": None}
+
+
+def model_defaults() -> dict[str, Any]:
+    import inspect
+
+    from sgn.models.sgn import SGN
+
+    out = {}
+    for name, p in inspect.signature(SGN.__init__).parameters.items():
+        if p.default is not inspect.Parameter.empty and p.default is not None and not isinstance(p.default, Mapping):
+            out[f"model.{name}"] = list(p.default) if isinstance(p.default, tuple) else p.default
+    return out
+
+
 def _model_keys() -> set[str]:
     from sgn.models.sgn import _MODEL_KEYS
 

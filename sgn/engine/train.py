@@ -213,11 +213,11 @@ def prepare_work_dir(work_dir: Path, resume: str | None, force: bool, is_main: b
 def check_resume_config(cfg: Mapping[str, Any], saved: Mapping[str, Any] | None, path: Path) -> None:
     """A resumed run continues the saved schedule, data and model: a config that changes them
     (``train.lr``, ``train.epochs``, ``data.flip_prob``, ...) is refused, not silently ignored."""
-    from sgn.engine.schema import config_differences
+    from sgn.engine.schema import DATA_DEFAULTS, config_differences, model_defaults
 
     if not isinstance(saved, Mapping):
         return
-    defaults = {f"train.{k}": v for k, v in TRAIN_DEFAULTS.items()}
+    defaults = {f"train.{k}": v for k, v in TRAIN_DEFAULTS.items()} | DATA_DEFAULTS | model_defaults()
     diffs = config_differences(cfg, saved, ("data", "model", "train"), ignore=RESUME_FREE, defaults=defaults)
     if diffs:
         shown = "; ".join(f"{k}: config {a!r}, checkpoint {b!r}" for k, a, b in diffs[:3])
