@@ -99,3 +99,51 @@ def test_two_threaded_runs_in_separate_processes_are_bit_identical(synthetic_roo
                         "--work-dir", str(tmp_path / run)], env=env, check=True, capture_output=True, timeout=300)
         states.append(torch.load(tmp_path / run / "last.pth", weights_only=False)["model"])
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+
+
+def test_a_run_killed_mid_epoch_with_workers_and_flips_resumes_exactly(synthetic_root, tmp_path):
+    """Flip decisions are a function of (seed, epoch, sample index): a resumed run with data-loader
+    workers (other workers, another sample-to-worker assignment) draws the same ones."""
+    import os
+    import subprocess
+    import sys
+
+    from sgn.data import build_dataset
+
+    from .conftest import REPO
+
+    cfg = tiny_config(synthetic_root, epochs=2, lr=5e-3, warmup_iters=3, num_workers=2, checkpoint_every=1)
+    cfg["data"]["flip_prob"] = 0.5
+    cfg["data"]["splits"] = {"train": ["00", "08"]}  # 4 samples: 4 iterations per epoch
+    cfg = prepare_config(cfg)
+    ds = build_dataset(cfg["data"], "train")
+    flips = []
+    for epoch in (0, 1):
+        ds.set_epoch(epoch, 0)
+        flips += [ds.flip_decision(i) for i in range(len(ds))]
+    assert any(flips) and not all(flips)  # the augmentation is on and random
+
+    train(cfg, tmp_path / "full", progress=False)
+    # SIGKILL in the middle of epoch 1 (iteration 6 of 8), workers running; last.pth is iteration 5
+    script = (
+        "import os, signal, sys, yaml, torch\n"
+        "torch.set_num_threads(1)\n"
+        "from sgn.engine.train import train\n"
+        "cfg = yaml.safe_load(open(sys.argv[1]))\n"
+        "def die(it, values):\n"
+        "    if it == 6: os.kill(os.getpid(), signal.SIGKILL)\n"
+        "train(cfg, sys.argv[2], progress=False, on_iteration=die)\n")
+    config = tmp_path / "cfg.yaml"
+    config.write_text(__import__("yaml").safe_dump(cfg))
+    proc = subprocess.run([sys.executable, "-c", script, str(config), str(tmp_path / "killed")],
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, timeout=600)
+    assert proc.returncode == -9, proc.stderr.decode()[-2000:]
+    state = torch.load(tmp_path / "killed" / "last.pth", weights_only=True)
+    assert (state["epoch"], state["iter_in_epoch"], state["global_iter"]) == (1, 1, 5)
+    train(cfg, tmp_path / "killed", progress=False, resume="auto")
+    full = [(r["global_iter"], r["loss"]) for r in _losses(tmp_path / "full")]
+    resumed = [(r["global_iter"], r["loss"]) for r in _losses(tmp_path / "killed")]
+    assert resumed == full
+    a = torch.load(tmp_path / "full" / "last.pth", weights_only=True)["model"]
+    b = torch.load(tmp_path / "killed" / "last.pth", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
