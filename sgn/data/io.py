@@ -57,8 +57,8 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except FileExistsError:  # a parent is a file
-        parent = next(p for p in path.parents if p.exists())
+    except (FileExistsError, NotADirectoryError):  # a parent is a file
+        parent = next((p for p in path.parents if p.exists() and not p.is_dir()), path.parent)
         raise NotADirectoryError(20, "is a file, expected a folder", str(parent)) from None
     except OSError as exc:
         raise _named(exc, path) from None
