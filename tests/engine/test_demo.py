@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 
 import numpy as np
 
@@ -23,3 +24,11 @@ def test_demo_quick_runs_end_to_end(tmp_path, capsys):
     assert raw.dtype == np.uint16
     assert (out / "predictions" / "renders" / f"08_{labels[0].stem}.png").is_file()
     assert (out / "work_dir" / "last.pth").is_file() and (out / "sgn_tiny_demo.yaml").is_file()
+    # the render command the demo prints runs as printed
+    line = next(x.strip() for x in printed.splitlines() if x.strip().startswith("sgn render "))
+    argv = shlex.split(line)[1:]
+    argv[argv.index("--out") + 1] = str(tmp_path / "scene.png")
+    assert main(argv) == 0, capsys.readouterr().err
+    assert (tmp_path / "scene.png").stat().st_size > 1000
+    # and the demo runs again into the same folder (it owns it: the old run is replaced)
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
