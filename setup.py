@@ -1,6 +1,10 @@
 """Builds the ``sgn._C`` extension against the installed torch (CPU; CUDA when torch has it and nvcc exists).
 
 Install: ``pip install torch==2.13.0 && pip install --no-build-isolation -e .``
+
+CUDA: built when torch is a CUDA build and ``CUDA_HOME`` (or nvcc on PATH) is found, unless
+``SGN_FORCE_CPU=1``. ``TORCH_CUDA_ARCH_LIST`` picks the GPU architectures; by default the
+visible GPUs', or ``8.0;8.6;9.0`` (A100, RTX 30xx / A40, H100) when none is visible.
 """
 
 import glob
@@ -14,16 +18,44 @@ import torch
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
+DEFAULT_CUDA_ARCHS = "8.0;8.6;9.0"
+
+
+def cuda_arch_list() -> str:
+    """TORCH_CUDA_ARCH_LIST if set, else the visible GPUs' architectures, else the default list."""
+    if os.environ.get("TORCH_CUDA_ARCH_LIST"):
+        return os.environ["TORCH_CUDA_ARCH_LIST"]
+    if torch.cuda.is_available():
+        caps = sorted({torch.cuda.get_device_capability(i) for i in range(torch.cuda.device_count())})
+        return ";".join(f"{major}.{minor}" for major, minor in caps)
+    return DEFAULT_CUDA_ARCHS
+
+
+def cpp_std() -> str:
+    """The C++ standard torch's headers need: C++20 from torch 2.14 on (ATen.h says so), else C++17."""
+    from torch.utils.cpp_extension import include_paths
+
+    for d in include_paths():
+        aten = os.path.join(d, "ATen", "ATen.h")
+        if os.path.isfile(aten):
+            with open(aten) as f:
+                return "c++20" if "C++20 or later" in f.read() else "c++17"
+    return "c++17"
+
+
 def extension():
     sources = sorted(glob.glob("csrc/**/*.cpp", recursive=True))
     cuda_sources = sorted(glob.glob("csrc/**/*.cu", recursive=True))
     want_cuda = os.environ.get("SGN_FORCE_CPU", "0") != "1" and torch.version.cuda is not None and CUDA_HOME is not None
-    cxx = ["-O3", "-std=c++17", "-fopenmp"]
+    std = cpp_std()
+    cxx = ["-O3", f"-std={std}", "-fopenmp"]
     define = []
     if want_cuda and cuda_sources:
+        os.environ["TORCH_CUDA_ARCH_LIST"] = cuda_arch_list()  # read by torch's BuildExtension
         define.append(("SGN_WITH_CUDA", None))
+        nvcc = ["-O3", f"-std={std}"]
         return CUDAExtension("sgn._C", sources + cuda_sources, include_dirs=[os.path.join(HERE, "csrc")],
-                             define_macros=define, extra_compile_args={"cxx": cxx, "nvcc": ["-O3"]},
+                             define_macros=define, extra_compile_args={"cxx": cxx, "nvcc": nvcc},
                              extra_link_args=["-fopenmp"])
     return CppExtension("sgn._C", sources, include_dirs=[os.path.join(HERE, "csrc")], define_macros=define,
                         extra_compile_args={"cxx": cxx}, extra_link_args=["-fopenmp"])

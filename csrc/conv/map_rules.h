@@ -34,6 +34,6 @@ SGN_HD int64_t input_site_key(const int32_t* o, const int64_t* off, const ConvGe
   return g.inside(x, y, z) ? g.key(o[0], x, y, z) : -1;
 }
 
-constexpr ConvGeometry kSubmGeometry{{1, 1, 1}, {0, 0, 0}};
+SGN_HD ConvGeometry subm_geometry() { return ConvGeometry{{1, 1, 1}, {0, 0, 0}}; }
 
 }  // namespace sgn

@@ -87,9 +87,24 @@ class _SparseConvFn(torch.autograd.Function):
         return gx, gw, gb, None
 
 
+def _autocast_dtype(device_type: str) -> torch.dtype | None:
+    """The autocast dtype in force for ``device_type``, or None."""
+    if device_type in ("cuda", "cpu") and torch.is_autocast_enabled(device_type):
+        return torch.get_autocast_dtype(device_type)
+    return None
+
+
 def conv_with_map(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
                   kmap: KernelMap) -> torch.Tensor:
-    """Apply a conv given its map. features ``[N_in, Cin]``, weight ``[K, Cin, Cout]`` -> ``[N_out, Cout]``."""
+    """Apply a conv given its map. features ``[N_in, Cin]``, weight ``[K, Cin, Cout]`` -> ``[N_out, Cout]``.
+
+    Under autocast the conv runs in the autocast dtype, like ``F.conv3d``: features, weight and
+    bias are cast to it (differentiably) and the output has it; the kernels accumulate in float32.
+    Outside autocast features and weight must share a dtype."""
+    amp = _autocast_dtype(features.device.type)
+    if amp is not None and features.is_floating_point():
+        features, weight = features.to(amp), weight.to(amp)
+        bias = None if bias is None else bias.to(amp)
     if features.shape[0] != kmap.n_in:
         raise ValueError(f"features has {features.shape[0]} rows, the kernel map expects {kmap.n_in}")
     if weight.shape[0] != kmap.nbr.shape[1]:

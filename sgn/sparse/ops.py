@@ -1,8 +1,9 @@
 """Backend dispatch: the C++ extension (``torch.ops.sgn``) or the pure-torch reference.
 
 ``set_backend("cpp")`` (default when the extension is built) or ``set_backend("torch")``.
-Tensors on a device the extension has no kernels for (CUDA without a CUDA build) use
-the torch backend automatically.
+With the cpp backend each op asks the dispatcher whether ``sgn._C`` registered a kernel for
+its tensor's device; an op without one (CUDA on a CPU-only build, another device) falls back
+to the torch backend for that op alone.
 """
 
 from __future__ import annotations
@@ -73,17 +74,32 @@ def backend_info() -> dict:
     return info
 
 
-def _use_cpp(t: torch.Tensor) -> bool:
-    if _backend != "cpp":
-        return False
-    return t.device.type == "cpu" or (t.device.type == "cuda" and _ext_has_cuda())
+_DISPATCH_KEYS = {"cpu": "CPU", "cuda": "CUDA"}
+_has_kernel: dict[tuple[str, str], bool] = {}
+
+
+def has_kernel(name: str, device_type: str) -> bool:
+    """Whether ``sgn._C`` registered a kernel of op ``name`` for ``device_type`` ("cpu", "cuda")."""
+    key = (name, device_type)
+    if key not in _has_kernel:
+        dk = _DISPATCH_KEYS.get(device_type)
+        _has_kernel[key] = (_C is not None and dk is not None
+                            and torch._C._dispatch_has_kernel_for_dispatch_key(f"sgn::{name}", dk))
+        if not _has_kernel[key] and _C is not None:
+            log.debug("sgn::%s has no %s kernel; it runs on the torch backend", name, device_type)
+    return _has_kernel[key]
+
+
+def missing_kernels(device_type: str) -> list[str]:
+    """The ops of this module with no ``sgn._C`` kernel for ``device_type`` (all of them without the extension)."""
+    return [name for name in OPS if not has_kernel(name, device_type)]
 
 
 def _dispatch(name: str) -> Callable:
     ref = getattr(reference, name)
 
     def op(first: torch.Tensor, *args, **kwargs):
-        if _use_cpp(first):
+        if _backend == "cpp" and has_kernel(name, first.device.type):
             return getattr(torch.ops.sgn, name)(first, *args, **kwargs)
         return ref(first, *args, **kwargs)
 
@@ -91,6 +107,9 @@ def _dispatch(name: str) -> Callable:
     op.__doc__ = ref.__doc__
     return op
 
+
+OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_forward", "conv_weight_grad",
+       "scatter_sum", "scatter_count", "scatter_max", "unique_coords")
 
 subm_map = _dispatch("subm_map")
 conv_map = _dispatch("conv_map")

@@ -7,7 +7,7 @@ import torch
 
 import sgn.sparse as sp
 from sgn.sparse import reference
-from tests.sparse.conftest import random_sparse
+from tests.sparse.conftest import generator, random_sparse
 
 cpp = pytest.importorskip("sgn._C")
 
@@ -15,7 +15,7 @@ cpp = pytest.importorskip("sgn._C")
 @pytest.mark.parametrize("n,capacity", [(0, 16), (1, 2), (100, 128), (1000, 1024), (5000, 0)])
 def test_hash_table_against_python_dict(n, capacity):
     """Including tables filled to capacity - 1 ... n of capacity (load factor near 1)."""
-    g = torch.Generator().manual_seed(n)
+    g = generator(n)
     keys = torch.randperm(10 * n + 10, generator=g)[:n].long()
     tk, tv = torch.ops.sgn.hash_build(keys, capacity)
     truth = {int(k): i for i, k in enumerate(keys)}

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import sgn.sparse as sp
+from tests.sparse.conftest import generator
 
 SCATTER_TABLE = [
     # name, src rows, index, dim_size
@@ -38,7 +39,7 @@ def test_scatter_table(backend, name, rows, index, m):
 
 
 def test_scatter_matches_torch_scatter_reduce_random(backend):
-    g = torch.Generator().manual_seed(0)
+    g = generator(0)
     src = torch.randn(500, 7, generator=g, dtype=torch.float64)
     idx = torch.randint(0, 60, (500,), generator=g)
     e = idx.unsqueeze(1).expand(-1, 7)
@@ -52,7 +53,7 @@ def test_scatter_matches_torch_scatter_reduce_random(backend):
 
 @pytest.mark.parametrize("op", ["sum", "mean", "max"])
 def test_scatter_gradcheck_float64(backend, op):
-    g = torch.Generator().manual_seed(1)
+    g = generator(1)
     src = torch.randn(30, 3, generator=g, dtype=torch.float64, requires_grad=True)
     idx = torch.randint(0, 8, (30,), generator=g)
     fn = {"sum": lambda s: sp.scatter_sum(s, idx, 10), "mean": lambda s: sp.scatter_mean(s, idx, 10),
@@ -68,7 +69,7 @@ def test_scatter_rejects_out_of_range_index(backend):
 
 
 def test_unique_coords_matches_torch_unique(backend):
-    g = torch.Generator().manual_seed(2)
+    g = generator(2)
     coords = torch.stack([torch.randint(0, 3, (2000,), generator=g), torch.randint(0, 20, (2000,), generator=g),
                           torch.randint(0, 30, (2000,), generator=g), torch.randint(0, 5, (2000,), generator=g)], 1).int()
     u, inv, cnt = sp.unique_coords(coords)

@@ -1,0 +1,111 @@
+// Scatter reductions on the GPU with the reducers of reducer.h: rows are grouped by slot with
+// a stable sort of the index (torch's), then one thread reduces one (slot, channel) over
+// its rows in ascending order. Deterministic, no float atomics, the first row wins ties.
+#include <ATen/OpMathType.h>
+#include <ATen/Dispatch.h>
+#include <torch/library.h>
+
+#include "common/cuda_launch.cuh"
+#include "scatter/reducer.h"
+#include "scatter/scatter.h"
+
+namespace sgn {
+
+namespace {
+
+__global__ void count_kernel(const int64_t* index, unsigned long long* out, int64_t n, int64_t dim_size) {
+  SGN_CUDA_LOOP(i, n) {
+    const int64_t m = index[i];
+    CUDA_KERNEL_ASSERT(m >= 0 && m < dim_size);  // sgn.sparse checks the range before calling
+    if (m >= 0 && m < dim_size) atomicAdd(&out[m], 1ULL);  // integer atomics: exact in any order
+  }
+}
+
+template <template <typename, typename> class Reducer, typename scalar_t, typename Write>
+__global__ void reduce_kernel(const int64_t* ptr, const int64_t* rows, const scalar_t* src, int64_t n, int64_t c,
+                              int64_t dim_size, Write write) {
+  SGN_CUDA_LOOP(e, dim_size * c) {
+    Reducer<scalar_t, at::opmath_type<scalar_t>> r;
+    reduce_slot(r, ptr, rows, src, n, c, e / c, e % c);
+    write(e, r);
+  }
+}
+
+struct Groups {
+  at::Tensor ptr, rows;  // int64 [M + 1], [N]: rows of slot m at ptr[m] .. ptr[m + 1], ascending
+};
+
+Groups group_rows(const at::Tensor& index, int64_t dim_size) {
+  auto counts = at::zeros({dim_size}, index.options());
+  SGN_LAUNCH(count_kernel, index.numel(), index.data_ptr<int64_t>(),
+             reinterpret_cast<unsigned long long*>(counts.data_ptr<int64_t>()), index.numel(), dim_size);
+  auto ptr = at::zeros({dim_size + 1}, index.options());
+  ptr.narrow(0, 1, dim_size).copy_(counts.cumsum(0));
+  return {ptr, std::get<1>(index.sort(/*stable=*/true, 0, false))};
+}
+
+template <typename scalar_t>
+struct SumOut {
+  scalar_t* out;
+  template <typename R>
+  __device__ void operator()(int64_t e, const R& r) const { out[e] = r.value(); }
+};
+
+template <typename scalar_t>
+struct MaxOut {
+  scalar_t* out;
+  int64_t* arg;
+  template <typename R>
+  __device__ void operator()(int64_t e, const R& r) const { out[e] = r.value(); arg[e] = r.arg; }
+};
+
+}  // namespace
+
+at::Tensor scatter_count_cuda(const at::Tensor& index, int64_t dim_size) {
+  check_scatter_index(index, dim_size);
+  const c10::cuda::CUDAGuard guard(index.device());
+  auto out = at::zeros({dim_size}, index.options());
+  SGN_LAUNCH(count_kernel, index.numel(), index.data_ptr<int64_t>(),
+             reinterpret_cast<unsigned long long*>(out.data_ptr<int64_t>()), index.numel(), dim_size);
+  return out;
+}
+
+at::Tensor scatter_sum_cuda(const at::Tensor& src, const at::Tensor& index, int64_t dim_size) {
+  check_scatter_args(src, index, dim_size);
+  const c10::cuda::CUDAGuard guard(src.device());
+  const int64_t n = src.size(0), c = src.size(1);
+  auto out = at::zeros({dim_size, c}, src.options());
+  if (n == 0 || dim_size == 0 || c == 0) return out;
+  const Groups g = group_rows(index, dim_size);
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, src.scalar_type(), "sgn_scatter_sum_cuda", [&] {
+    SGN_LAUNCH((reduce_kernel<SumReducer, scalar_t, SumOut<scalar_t>>), dim_size * c, g.ptr.data_ptr<int64_t>(),
+               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), n, c, dim_size,
+               SumOut<scalar_t>{out.data_ptr<scalar_t>()});
+  });
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor> scatter_max_cuda(const at::Tensor& src, const at::Tensor& index,
+                                                    int64_t dim_size) {
+  check_scatter_args(src, index, dim_size);
+  const c10::cuda::CUDAGuard guard(src.device());
+  const int64_t n = src.size(0), c = src.size(1);
+  auto out = at::zeros({dim_size, c}, src.options());
+  auto arg = at::full({dim_size, c}, n, index.options());
+  if (n == 0 || dim_size == 0 || c == 0) return {out, arg};
+  const Groups g = group_rows(index, dim_size);
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, src.scalar_type(), "sgn_scatter_max_cuda", [&] {
+    SGN_LAUNCH((reduce_kernel<MaxReducer, scalar_t, MaxOut<scalar_t>>), dim_size * c, g.ptr.data_ptr<int64_t>(),
+               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), n, c, dim_size,
+               MaxOut<scalar_t>{out.data_ptr<scalar_t>(), arg.data_ptr<int64_t>()});
+  });
+  return {out, arg};
+}
+
+}  // namespace sgn
+
+TORCH_LIBRARY_IMPL(sgn, CUDA, m) {
+  m.impl("scatter_sum", &sgn::scatter_sum_cuda);
+  m.impl("scatter_count", &sgn::scatter_count_cuda);
+  m.impl("scatter_max", &sgn::scatter_max_cuda);
+}
