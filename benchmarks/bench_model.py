@@ -4,6 +4,7 @@ split by stage, for the sparse SGM and for the same model with a dense 3D-conv S
     python benchmarks/bench_model.py                 # full: real input size (370x1220, 256x256x32)
     python benchmarks/bench_model.py --quick         # seconds: sgn_tiny only
     python benchmarks/bench_model.py --models sgn_l_semantickitti --repeats 3 --json out.json
+    python benchmarks/bench_model.py --device cuda --amp bf16 --no-dense   # GPU, bf16 autocast
 
 Latency: per model, one subprocess times the sparse and the dense variant alternately
 (same weights outside the SGM, hence the same seeds), so load changes on a shared machine
@@ -29,7 +30,7 @@ import statistics
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import torch
 
@@ -132,18 +133,31 @@ def _setup(name: str, variants: list[str], seed_ratio: float, dev: torch.device)
     return cfg, models, batch
 
 
-def _forward(model, batch, dev: torch.device) -> tuple[float, dict, int]:
+AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def autocast(dev: torch.device, amp: str | None):
+    """torch.autocast in ``amp`` ("bf16" / "fp16") on ``dev``, or nothing for float32."""
+    if not amp or amp == "fp32":
+        return nullcontext()
+    return torch.autocast(device_type=dev.type, dtype=AMP_DTYPES[amp])
+
+
+def _forward(model, batch, dev: torch.device, amp: str | None = None) -> tuple[float, dict, int]:
     timer = StageTimer(dev)
     model.stage_timer = timer
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
     t = time.perf_counter()
-    out = model(batch)
+    with autocast(dev, amp):
+        out = model(batch)
     if dev.type == "cuda":
         torch.cuda.synchronize(dev)
     dt = time.perf_counter() - t
     return dt, timer.times, int(out["seed_coords"].shape[0])
 
 
-def measure_memory(name: str, variant: str, seed_ratio: float, device: str) -> dict:
+def measure_memory(name: str, variant: str, seed_ratio: float, device: str, amp: str | None = None) -> dict:
     """Peak memory of one forward (run in a fresh process so the peak is this case's own)."""
     dev = torch.device(device)
     cfg, models, batch = _setup(name, [variant], seed_ratio, dev)
@@ -154,14 +168,14 @@ def measure_memory(name: str, variant: str, seed_ratio: float, device: str) -> d
         base = torch.cuda.memory_allocated(dev)
     rss_before = _rss_bytes()
     with torch.no_grad():
-        _forward(model, batch, dev)
+        _forward(model, batch, dev, amp)
     if dev.type == "cuda":
         return {"peak_mem_bytes": torch.cuda.max_memory_allocated(dev) - base}
     return {"peak_mem_bytes": max(0, _maxrss_bytes() - rss_before)}
 
 
 def measure_latency(name: str, variants: list[str], repeats: int, warmup: int, seed_ratio: float,
-                    device: str) -> list[dict]:
+                    device: str, amp: str | None = None) -> list[dict]:
     """Forward latency per variant; the variants alternate, so a load change on a shared machine
     hits them alike. Reports the median (and the minimum) over ``repeats``."""
     dev = torch.device(device)
@@ -172,12 +186,13 @@ def measure_latency(name: str, variants: list[str], repeats: int, warmup: int, s
     with torch.no_grad():
         for i in range(warmup + repeats):
             for v in variants:
-                dt, st, seeds[v] = _forward(models[v], batch, dev)
+                dt, st, seeds[v] = _forward(models[v], batch, dev, amp)
                 if i >= warmup:
                     totals[v].append(dt)
                     stages[v].append(st)
     return [{
-        "model": name, "sgm": v, "device": str(dev), "threads": torch.get_num_threads(), "repeats": repeats,
+        "model": name, "sgm": v, "device": str(dev), "amp": amp or "fp32",
+        "gpu": torch.cuda.get_device_name(dev) if dev.type == "cuda" else None, "threads": torch.get_num_threads(), "repeats": repeats,
         "params": count_parameters(models[v])["all"], "seeds": seeds[v],
         "points": int(batch["points"].shape[0]), "image": list(batch["img"].shape[-2:]),
         "grid": cfg["data"]["grid_size"],
@@ -187,13 +202,13 @@ def measure_latency(name: str, variants: list[str], repeats: int, warmup: int, s
 
 
 def run_case(name: str, dense: bool, repeats: int, warmup: int, seed_ratio: float, device: str,
-             threads: int | None) -> dict:
+             threads: int | None, amp: str | None = None) -> dict:
     """One variant, latency and memory in this process (used by the tests)."""
     if threads:
         torch.set_num_threads(threads)
     variant = "dense" if dense else "sparse"
-    res = measure_latency(name, [variant], repeats, warmup, seed_ratio, device)[0]
-    res.update(measure_memory(name, variant, seed_ratio, device))
+    res = measure_latency(name, [variant], repeats, warmup, seed_ratio, device, amp)[0]
+    res.update(measure_memory(name, variant, seed_ratio, device, amp))
     return res
 
 
@@ -206,11 +221,12 @@ def _child(args_list: list[str]) -> dict | list:
 
 
 def fmt_table(results: list[dict]) -> str:
-    head = ["model", "SGM", "seeds", "total s", "min s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
+    head = ["model", "SGM", "dtype", "seeds", "total s", "min s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
     rows = [head]
     for r in results:
-        rows.append([r["model"], r["sgm"], str(r["seeds"]), f"{r['latency_s']:.3f}", f"{r['latency_min_s']:.3f}"]
-                    + [f"{r['stages_s'][s]:.3f}" for s in STAGES] + [f"{r['peak_mem_bytes'] / 2**20:.0f}"])
+        rows.append([r["model"], r["sgm"], r.get("amp", "fp32"), str(r["seeds"]), f"{r['latency_s']:.4f}",
+                     f"{r['latency_min_s']:.4f}"]
+                    + [f"{r['stages_s'][s]:.4f}" for s in STAGES] + [f"{r['peak_mem_bytes'] / 2**20:.0f}"])
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
@@ -226,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed-ratio", type=float, default=0.10)
     ap.add_argument("--no-dense", action="store_true", help="skip the dense-SGM baseline")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--amp", default=None, choices=["fp32", "bf16", "fp16"], help="autocast dtype (default fp32)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--json", default=os.path.join(ROOT, "benchmarks", "results", "bench_model.json"))
     ap.add_argument("--_latency", metavar="MODEL", help=argparse.SUPPRESS)
@@ -235,11 +252,12 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     variants = ["sparse"] if args.no_dense else ["sparse", "dense"]
     if args._latency:
-        r = measure_latency(args._latency, variants, args.repeats, args.warmup, args.seed_ratio, args.device)
+        r = measure_latency(args._latency, variants, args.repeats, args.warmup, args.seed_ratio, args.device,
+                            args.amp)
         print("RESULT " + json.dumps(r))
         return 0
     if args._memory:
-        r = measure_memory(args._memory[0], args._memory[1], args.seed_ratio, args.device)
+        r = measure_memory(args._memory[0], args._memory[1], args.seed_ratio, args.device, args.amp)
         print("RESULT " + json.dumps(r))
         return 0
     if args.quick:
@@ -251,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         common += ["--threads", str(args.threads)]
     if args.no_dense:
         common += ["--no-dense"]
+    if args.amp:
+        common += ["--amp", args.amp]
     results = []
     try:
         for name in models:

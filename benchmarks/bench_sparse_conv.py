@@ -2,6 +2,12 @@
 
     python benchmarks/bench_sparse_conv.py            # full run (a few minutes on 2 cores)
     python benchmarks/bench_sparse_conv.py --quick    # smoke run (seconds)
+    python benchmarks/bench_sparse_conv.py --device cuda   # on a GPU: ours vs our torch backend
+                                                           # on the same GPU vs dense cuDNN Conv3d
+
+On CUDA the reference column is the pure-torch backend (``sp.set_backend("torch")``: sort /
+searchsorted maps, index_select / mm / index_add), which is what ran on GPUs before our CUDA
+kernels; every time is taken after ``torch.cuda.synchronize()``.
 
 Prints a table and writes JSON (default benchmarks/results/sparse_conv.json). Times are
 medians over repeats; GFLOP/s = 2 x pairs x Cin x Cout / time.
@@ -32,13 +38,23 @@ except Exception as exc:  # noqa: BLE001
     SPCONV_ERROR = f"{type(exc).__name__}: {exc}"
 
 
+DEVICE = torch.device("cpu")
+
+
+def sync() -> None:
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize(DEVICE)
+
+
 def median_time(fn, repeats: int, warmup: int = 1) -> float:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
+        sync()
         t0 = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -72,7 +88,8 @@ def surface_scene(shape, target: int, seed: int, frustum: bool = False) -> torch
 
 
 def mm_gflops(c: int, rows: int = 65536, repeats: int = 10) -> float:
-    a, b, out = torch.randn(rows, c), torch.randn(c, c), torch.empty(rows, c)
+    a, b, out = (torch.randn(rows, c, device=DEVICE), torch.randn(c, c, device=DEVICE),
+                 torch.empty(rows, c, device=DEVICE))
     t = median_time(lambda: torch.mm(a, b, out=out), repeats)  # preallocated: the GEMM rate, not page faults
     return 2 * rows * c * c / t / 1e9
 
@@ -81,15 +98,28 @@ class Case:
     def __init__(self, name, shape, coords, cin, cout, kernel, stride=1, padding=0, subm=True):
         self.name, self.shape, self.coords = name, shape, coords
         self.cin, self.cout, self.kernel, self.stride, self.padding, self.subm = cin, cout, kernel, stride, padding, subm
-        self.features = torch.randn(coords.shape[0], cin)
+        self.coords = coords.to(DEVICE)
+        self.features = torch.randn(coords.shape[0], cin).to(DEVICE)
 
 
-def bench_ours(case: Case, repeats: int) -> dict:
+def bench_ours(case: Case, repeats: int, backend: str | None = None) -> dict:
+    """Our layers on ``case``; ``backend`` "torch" times the pure-torch reference backend instead."""
+    prev = sp.get_backend()
+    if backend:
+        sp.set_backend(backend)
+    try:
+        return _bench_layers(case, repeats)
+    finally:
+        sp.set_backend(prev)
+
+
+def _bench_layers(case: Case, repeats: int) -> dict:
     torch.manual_seed(0)
     if case.subm:
         conv = sp.SubMConv3d(case.cin, case.cout, case.kernel, bias=False)
     else:
         conv = sp.SparseConv3d(case.cin, case.cout, case.kernel, stride=case.stride, padding=case.padding, bias=False)
+    conv = conv.to(DEVICE)
 
     def make():
         return sp.SparseTensor(case.features, case.coords, case.shape, 1, check=False)
@@ -118,7 +148,7 @@ def bench_ours(case: Case, repeats: int) -> dict:
 
 
 def bench_spconv(case: Case, repeats: int) -> dict | None:
-    if spconv is None:
+    if spconv is None or DEVICE.type != "cpu":
         return None
     torch.manual_seed(0)
     if case.subm:
@@ -153,9 +183,10 @@ def bench_dense(case: Case, repeats: int) -> dict | None:
         return None  # the dense volume would not be a sensible baseline at this size
     k = case.kernel
     conv = torch.nn.Conv3d(case.cin, case.cout, k, stride=case.stride if not case.subm else 1,
-                           padding=(k // 2) if case.subm else case.padding, bias=False)
+                           padding=(k // 2) if case.subm else case.padding, bias=False).to(DEVICE)
     dense = sp.SparseTensor(case.features, case.coords, case.shape, 1, check=False).dense()
-    reps = 1 if case.cin * case.cout > 1024 else repeats  # seconds per call at 128 channels
+    # seconds per call at 128 channels on the CPU
+    reps = 1 if case.cin * case.cout > 1024 and DEVICE.type == "cpu" else repeats
     with torch.no_grad():
         t = median_time(lambda: conv(dense), reps)
     d = dense.clone().requires_grad_(True)
@@ -173,7 +204,8 @@ def math_prod(v):
 def bench_scatter(n: int, c: int, repeats: int) -> list[dict]:
     # n points falling into n/3 voxels, shuffled, as a point cloud's voxel indices are
     coords = surface_scene((256, 256, 32), n // 3, seed=5, frustum=True)
-    pts = coords.repeat(3, 1)[torch.randperm(3 * (n // 3), generator=torch.Generator().manual_seed(0))].contiguous()
+    pts = coords.repeat(3, 1)[torch.randperm(3 * (n // 3), generator=torch.Generator().manual_seed(0))]
+    pts = pts.contiguous().to(DEVICE)
     rows = []
     t_ours = median_time(lambda: sp.unique_coords(pts), repeats)
     t_ref = median_time(lambda: torch.unique(pts, dim=0, return_inverse=True, return_counts=True), repeats)
@@ -181,20 +213,20 @@ def bench_scatter(n: int, c: int, repeats: int) -> list[dict]:
                      ref="torch.unique(dim=0)"))
     _, inverse, _ = sp.unique_coords(pts)
     m = int(inverse.max()) + 1
-    src = torch.randn(pts.shape[0], c, requires_grad=True)
+    src = torch.randn(pts.shape[0], c, device=DEVICE, requires_grad=True)
     idx2 = inverse.unsqueeze(1).expand(-1, c)
 
     def ours_mean():
         sp.scatter_mean(src, inverse, m).sum().backward()
 
     def ref_mean():
-        torch.zeros(m, c).scatter_reduce(0, idx2, src, "mean", include_self=False).sum().backward()
+        torch.zeros(m, c, device=DEVICE).scatter_reduce(0, idx2, src, "mean", include_self=False).sum().backward()
 
     def ours_max():
         sp.scatter_max(src, inverse, m)[0].sum().backward()
 
     def ref_max():
-        torch.zeros(m, c).scatter_reduce(0, idx2, src, "amax", include_self=False).sum().backward()
+        torch.zeros(m, c, device=DEVICE).scatter_reduce(0, idx2, src, "amax", include_self=False).sum().backward()
 
     for name, a, b in [("scatter_mean fwd+bwd", ours_mean, ref_mean), ("scatter_max fwd+bwd", ours_max, ref_max)]:
         rows.append(dict(op=f"{name} {pts.shape[0]}x{c}", ours_ms=median_time(a, repeats) * 1e3,
@@ -207,8 +239,17 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small grids and few repeats (a smoke run)")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "sparse_conv.json"))
+    ap.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/sparse_conv[_cuda].json)")
     args = ap.parse_args(argv)
+    global DEVICE
+    DEVICE = torch.device(args.device)
+    if DEVICE.type == "cuda" and not torch.cuda.is_available():
+        print("--device cuda: CUDA is not available", file=sys.stderr)
+        return 2
+    if args.out is None:
+        name = "sparse_conv.json" if DEVICE.type == "cpu" else f"sparse_conv_{DEVICE.type}.json"
+        args.out = os.path.join(os.path.dirname(__file__), "results", name)
     torch.set_num_threads(args.threads)
     repeats = args.repeats or (2 if args.quick else 7)
     s = 4 if args.quick else 1  # shrink factor of the grids in quick mode
@@ -229,14 +270,19 @@ def main(argv=None) -> int:
     results = []
     for case in cases:
         print(f"running {case.name} ...", file=sys.stderr, flush=True)
+        # the reference column: spconv on the CPU, our torch backend on the same GPU
+        ref = bench_spconv(case, repeats) if DEVICE.type == "cpu" else bench_ours(case, repeats, backend="torch")
         results.append(dict(case=case.name, sites=case.coords.shape[0], ours=bench_ours(case, repeats),
-                            spconv=bench_spconv(case, repeats), dense=bench_dense(case, repeats)))
+                            spconv=ref, dense=bench_dense(case, repeats)))
     scatter = bench_scatter(120000 // (s * s), 16, repeats)
+    gpu = torch.cuda.get_device_name(DEVICE) if DEVICE.type == "cuda" else None
     report = dict(machine=dict(platform=platform.platform(), threads=args.threads, torch=torch.__version__,
-                               backend=sp.backend_info()["backend"], mm_gflops_128=mm_rate,
+                               device=str(DEVICE), gpu=gpu, backend=sp.backend_info()["backend"],
+                               mm_gflops_128=mm_rate,
                                spconv=None if spconv is None else getattr(spconv, "__version__", "2.3.8")),
+                  reference="spconv 2.3.8" if DEVICE.type == "cpu" else "sgn torch backend (same GPU)",
                   quick=args.quick, repeats=repeats, conv=results, scatter=scatter)
-    if spconv is None:
+    if spconv is None and DEVICE.type == "cpu":
         report["spconv_skipped"] = SPCONV_ERROR
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
@@ -252,21 +298,26 @@ def fmt(v, nd=1):
 
 def print_table(report: dict) -> None:
     m = report["machine"]
-    print(f"\ntorch.mm 128x128 rate: {m['mm_gflops_128']:.1f} GFLOP/s, {m['threads']} threads, backend {m['backend']}"
+    where = m.get("gpu") or f"{m['threads']} threads"
+    ref = "spconv" if m.get("device", "cpu") == "cpu" else "torch-be"
+    print(f"\ntorch.mm 128x128 rate: {m['mm_gflops_128']:.1f} GFLOP/s, {where}, backend {m['backend']}, "
+          f"reference: {report.get('reference', 'spconv 2.3.8')}"
           + ("" if report.get("spconv_skipped") is None else f"  (spconv skipped: {report['spconv_skipped']})"))
-    head = (f"| {'case':<40} | {'sites':>7} | {'map ms':>7} | {'spconv map':>10} | {'fwd cached':>10} | {'% mm':>5} | {'fwd ms':>7} | "
-            f"{'spconv fwd':>10} | {'x':>5} | {'fwd+bwd':>8} | {'spconv f+b':>10} | {'x':>5} | {'dense fwd':>9} |")
+    head = (f"| {'case':<40} | {'sites':>7} | {'map ms':>7} | {ref + ' map':>12} | {'fwd cached':>10} | {'% mm':>5} | "
+            f"{'fwd ms':>7} | {ref + ' fwd':>12} | {'x':>5} | {'fwd+bwd':>8} | {ref + ' f+b':>12} | {'x':>5} | "
+            f"{'dense fwd':>9} |")
     print(head)
     print("|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|")
     for r in report["conv"]:
         o, s, d = r["ours"], r["spconv"] or {}, r["dense"] or {}
         sf, sfb = s.get("fwd_ms"), s.get("fwd_bwd_ms")
-        smap = sf - s["fwd_cached_ms"] if sf and s.get("fwd_cached_ms") else None  # full - cached forward
-        print(f"| {r['case']:<40} | {r['sites']:>7} | {fmt(o['map_ms']):>7} | {fmt(smap):>10} | "
-              f"{fmt(o['fwd_cached_ms']):>10} | "
-              f"{100 * o['gflops_cached'] / m['mm_gflops_128']:>5.0f} | {fmt(o['fwd_ms']):>7} | {fmt(sf):>10} | "
-              f"{fmt(sf / o['fwd_ms'] if sf else None):>5} | {fmt(o['fwd_bwd_ms']):>8} | {fmt(sfb):>10} | "
-              f"{fmt(sfb / o['fwd_bwd_ms'] if sfb else None):>5} | {fmt(d.get('fwd_ms')):>9} |")
+        # spconv: full - cached forward; the torch backend reports its map time itself
+        smap = s.get("map_ms") or (sf - s["fwd_cached_ms"] if sf and s.get("fwd_cached_ms") else None)
+        print(f"| {r['case']:<40} | {r['sites']:>7} | {fmt(o['map_ms'], 2):>7} | {fmt(smap, 2):>12} | "
+              f"{fmt(o['fwd_cached_ms'], 2):>10} | "
+              f"{100 * o['gflops_cached'] / m['mm_gflops_128']:>5.0f} | {fmt(o['fwd_ms'], 2):>7} | {fmt(sf, 2):>12} | "
+              f"{fmt(sf / o['fwd_ms'] if sf else None):>5} | {fmt(o['fwd_bwd_ms'], 2):>8} | {fmt(sfb, 2):>12} | "
+              f"{fmt(sfb / o['fwd_bwd_ms'] if sfb else None):>5} | {fmt(d.get('fwd_ms'), 2):>9} |")
     print()
     print(f"| {'op':<40} | {'ours ms':>8} | {'reference ms':>12} | {'speed-up':>8} | reference |")
     print(f"|{'-' * 42}|{'-' * 10}|{'-' * 14}|{'-' * 10}|-----------|")
