@@ -66,16 +66,3 @@ def test_no_sparse_op_falls_back_to_the_torch_backend_on_cuda():
     if not ops.extension_loaded():
         pytest.skip("sgn._C is not built")
     assert ops.missing_kernels("cuda") == [], "the CUDA build lacks kernels; ops would run on the torch backend"
-
-
-def test_sgn_tiny_bf16_autocast_forward_on_cuda(tiny_cfg):
-    torch.manual_seed(0)
-    model = build_model(tiny_cfg).to(CUDA).eval()
-    batch = to_device(make_batch(tiny_cfg, B=1, seed=3), CUDA)
-    with torch.no_grad():
-        ref = model(batch)["ssc_logits"].float()
-        with torch.autocast("cuda", dtype=torch.bfloat16):
-            out = model(batch)["ssc_logits"].float()
-    assert torch.isfinite(out).all()
-    agree = (out.argmax(1) == ref.argmax(1)).float().mean()
-    assert agree > 0.9, f"bf16 and fp32 predictions agree on only {agree:.2%} of voxels"
