@@ -5,11 +5,9 @@ geometry, used work dirs, outputs that cannot be written."""
 from __future__ import annotations
 
 import errno
-import shutil
 
 import numpy as np
 import pytest
-import torch
 
 from sgn.cli import main
 from sgn.engine.checkpoint import load_checkpoint, save_checkpoint
