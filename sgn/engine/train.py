@@ -336,7 +336,8 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 values["loss"] = float(total.detach())
                 if not math.isfinite(values["loss"]) and scaler is None:
                     terms = ", ".join(f"{k}={v:.4g}" for k, v in values.items())
-                    raise RuntimeError(f"non-finite loss at iteration {global_iter + 1} ({terms})")
+                    # diverged (lr, data): the user's to fix, so a plain one-line error, not a "bug"
+                    raise SGNUserError(f"non-finite loss at iteration {global_iter + 1} ({terms})")
                 if scaler is not None:
                     scaler.unscale_(optimizer)
                 clip = float(tcfg["grad_clip"] or 0)
