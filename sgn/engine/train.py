@@ -18,6 +18,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -88,8 +89,12 @@ def set_deterministic(flag: Any, info: DistInfo) -> None:
     that the sparse modules use round differently from one process to the next (the
     same run repeated in one process agrees), so two identical runs drift apart after
     a few iterations. With them, runs and resumed runs are bit-for-bit equal.
+    On CUDA, cuBLAS needs fixed workspaces for that too (CUBLAS_WORKSPACE_CONFIG, set here
+    unless the user set it; it takes effect for cuBLAS handles created after this call).
     """
     on = info.device.type == "cpu" if flag is None else bool(flag)
+    if on and info.device.type == "cuda":
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(on, warn_only=True)
 
 

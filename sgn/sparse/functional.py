@@ -236,8 +236,10 @@ def _check_scatter(src: torch.Tensor, index: torch.Tensor, dim_size: int) -> Non
         raise ValueError(f"index is on {index.device} but src on {src.device}")
     if dim_size < 0:
         raise ValueError(f"dim_size must be >= 0, got {dim_size}")
-    if index.numel() and (int(index.min()) < 0 or int(index.max()) >= dim_size):
-        raise ValueError(f"index values must be in [0, {dim_size}), got [{int(index.min())}, {int(index.max())}]")
+    if index.numel():
+        lo, hi = torch.stack(torch.aminmax(index)).tolist()  # one host sync for both ends
+        if lo < 0 or hi >= dim_size:
+            raise ValueError(f"index values must be in [0, {dim_size}), got [{lo}, {hi}]")
 
 
 class _ScatterSumFn(torch.autograd.Function):
