@@ -26,8 +26,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("sgn.engine.demo", "synthetic data -> train sgn_tiny -> evaluate -> predictions and renders"),
     "train": ("sgn.engine.train", "train a model from a config"),
     "eval": ("sgn.engine.evaluate", "SSC metrics of a checkpoint, or of .label predictions on disk"),
-    "predict": ("sgn.engine.predict", "write benchmark .label files (and optional renders)"),
-    "render": ("sgn.engine.render", "render a voxel volume (.label / .npy) to a PNG"),
+    "predict": ("sgn.engine.predict", "predict a split (benchmark .label files) or your own camera's images (--images)"),
+    "render": ("sgn.engine.render", "render voxel volumes (.label / .npy): PNG, 3D viewer (HTML), PLY mesh, video"),
+    "configs": ("sgn.engine.configs", "list the packaged configs; `show NAME` prints one"),
+    "verify-data": ("sgn.data.commands.verify", "check a dataset tree before training: what is missing or broken, and the fix"),
     "make-synthetic": ("sgn.data.commands.make_synthetic", "write a synthetic dataset in the SemanticKITTI layout"),
     "prepare-labels": ("sgn.data.commands.prepare_labels", "write the preprocessed *_1_1.npy / *_1_2.npy labels"),
     "depth": ("sgn.data.commands.depth", "stereo depth maps and pseudo-lidar point clouds"),
@@ -39,10 +41,18 @@ class SGNUserError(Exception):
     """An error caused by the user's input; printed as one line, no traceback."""
 
 
+def version() -> str:
+    """The package's version (``sgn.__version__``, which the wheel's metadata is built from)."""
+    from sgn import __version__
+
+    return __version__
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
     parser = argparse.ArgumentParser(prog="sgn", description="Sparse Guidance Network for semantic scene completion")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging and full tracebacks")
     parser.add_argument("--debug", action="store_true", help="full tracebacks instead of one-line errors")
+    parser.add_argument("--version", action="version", version=f"sgn {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
@@ -56,6 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     verbose = "-v" in argv or "--verbose" in argv
     debug = verbose or "--debug" in argv
     rest = [a for a in argv if a not in ("-v", "--verbose", "--debug")]
+    if rest and rest[0] == "--version":
+        print(f"sgn {version()}")
+        return 0
     if not rest or rest[0] in ("-h", "--help") or rest[0] not in COMMANDS:
         if rest and rest[0] not in ("-h", "--help"):
             parser.print_usage(sys.stderr)

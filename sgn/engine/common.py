@@ -24,10 +24,11 @@ REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
 # ----------------------------------------------------------------------------- configs
 
 def load_config(path: str | os.PathLike, overrides: Iterable[str] = ()) -> dict[str, Any]:
-    """Read a YAML config and apply ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"config not found: {path}")
+    """Read a YAML config (a path, or the name of a packaged config such as ``sgn_tiny``)
+    and apply ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
+    from sgn.configs import resolve_config
+
+    path = resolve_config(path)
     try:
         with open(path, encoding="utf-8") as f:
             cfg = yaml.safe_load(f)

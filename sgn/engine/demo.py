@@ -2,7 +2,7 @@
 
 1. writes a small synthetic dataset in the SemanticKITTI layout (train sequence 00,
    held-out validation sequence 08, different scenes);
-2. trains ``configs/sgn_tiny.yaml`` on it with a progress bar;
+2. trains the packaged ``sgn_tiny`` config on it with a progress bar;
 3. evaluates the trained model on the held-out frames and prints the metric table;
 4. writes benchmark ``.label`` predictions for them and a render of one scene next
    to its ground truth;
@@ -23,7 +23,7 @@ from sgn.cli import SGNUserError
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sgn_tiny.yaml"
+DEFAULT_CONFIG = "sgn_tiny"  # a packaged config (sgn/configs/sgn_tiny.yaml)
 
 # (preset, train frames, val frames, epochs): 5 frames per labelled keyframe.
 BUDGETS: dict[str, tuple[str, int, int, int]] = {
@@ -61,9 +61,9 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     from sgn.metrics import format_table
 
     t0 = time.time()
-    config_path = Path(config) if config else DEFAULT_CONFIG
-    if not config_path.is_file():
-        raise FileNotFoundError(f"demo config not found: {config_path} (pass --config configs/sgn_tiny.yaml)")
+    from sgn.configs import resolve_config
+
+    config_path = resolve_config(config or DEFAULT_CONFIG)
     out = Path(out)
     preset, train_frames, val_frames, default_epochs = BUDGETS["quick" if quick else "default"]
     data_root = out / "data"
@@ -141,7 +141,7 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo_out", help="folder for everything the demo writes (default demo_out)")
     parser.add_argument("--quick", action="store_true", help="a much smaller run (seconds; for smoke tests)")
-    parser.add_argument("--config", default=None, help=f"model config (default {DEFAULT_CONFIG.name})")
+    parser.add_argument("--config", default=None, help=f"model config, a path or a packaged name (default {DEFAULT_CONFIG})")
     parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: 15, quick: 2)")
     parser.add_argument("--device", default="cpu", help="cpu (default) | cuda | auto")
     parser.add_argument("--seed", type=int, default=0)

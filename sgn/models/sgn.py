@@ -190,13 +190,13 @@ class SGN(nn.Module):
 
 # ---------------------------------------------------------------------- config
 def load_config(cfg: Mapping[str, Any] | str | os.PathLike) -> dict:
-    """A config dict as loaded from YAML, or the path of a YAML file."""
+    """A config dict as loaded from YAML, the path of a YAML file, or a packaged config's name."""
     if isinstance(cfg, (str, os.PathLike)):
         import yaml
 
-        if not os.path.isfile(cfg):
-            raise FileNotFoundError(f"config not found: {cfg}")
-        with open(cfg) as f:
+        from sgn.configs import resolve_config
+
+        with open(resolve_config(cfg)) as f:
             cfg = yaml.safe_load(f)
     if not isinstance(cfg, Mapping) or "model" not in cfg:
         raise ValueError("config must be a mapping with a 'model' section")

@@ -1,0 +1,98 @@
+"""The package as a user installs it: packaged configs, `sgn configs`, `--config NAME`,
+`sgn --version` and `python -m sgn` (the wheel itself is built and installed by CI)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+import sgn
+from sgn.cli import main
+from sgn.configs import packaged_config_path, packaged_configs, resolve_config
+
+REPO = Path(__file__).resolve().parents[2]
+EXPECTED = ["sgn_l_kitti360", "sgn_l_semantickitti", "sgn_s_kitti360", "sgn_s_semantickitti", "sgn_t_kitti360",
+            "sgn_t_semantickitti", "sgn_tiny"]
+
+
+def test_every_config_ships_inside_the_package():
+    assert packaged_configs() == EXPECTED
+    for name in EXPECTED:
+        path = packaged_config_path(name)
+        assert path.parent == Path(sgn.__file__).parent / "configs"
+        assert yaml.safe_load(path.read_text())["name"] == name
+
+
+def test_top_level_configs_folder_is_the_packaged_one():
+    for name in EXPECTED:
+        assert (REPO / "configs" / f"{name}.yaml").read_text() == packaged_config_path(name).read_text()
+
+
+def test_pyproject_ships_the_configs_and_takes_the_version_from_the_package():
+    text = (REPO / "pyproject.toml").read_text()
+    assert '"sgn.configs" = ["*.yaml"]' in text
+    assert 'version = {attr = "sgn.__version__"}' in text and 'dynamic = ["version"]' in text
+
+
+def test_sgn_configs_lists_and_shows(capsys):
+    assert main(["configs"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in EXPECTED) and "SGN-S on SemanticKITTI" in out
+    assert main(["configs", "show", "sgn_tiny"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["name"] == "sgn_tiny"
+    assert main(["configs", "path", "sgn_tiny.yaml"]) == 0
+    assert capsys.readouterr().out.strip() == str(packaged_config_path("sgn_tiny"))
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["configs", "show", "sgn_huge"], "no packaged config 'sgn_huge'; choose from sgn_l_kitti360"),
+    (["configs", "show"], "needs a config name"),
+    (["configs", "sgn_tiny"], None),  # argparse: not a valid action
+])
+def test_sgn_configs_errors(capsys, argv, needle):
+    if needle is None:
+        with pytest.raises(SystemExit):
+            main(argv)
+        return
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+
+
+def test_config_accepts_a_packaged_name_or_a_path(tmp_path, monkeypatch):
+    from sgn.engine.common import load_config
+    from sgn.models import build_model, count_parameters
+
+    assert resolve_config("sgn_tiny") == packaged_config_path("sgn_tiny")
+    assert load_config("sgn_tiny.yaml")["name"] == "sgn_tiny"
+    # a file of that name in the working folder wins over the packaged config
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sgn_tiny").write_text("name: mine\nmodel: {}\n")
+    assert load_config("sgn_tiny")["name"] == "mine"
+    monkeypatch.chdir(REPO)
+    assert count_parameters(build_model("sgn_tiny")) == count_parameters(build_model("configs/sgn_tiny.yaml"))
+    with pytest.raises(FileNotFoundError, match="nor a packaged config"):
+        resolve_config("sgn_nope")
+    with pytest.raises(FileNotFoundError, match="config not found: some/dir/x.yaml$"):
+        resolve_config("some/dir/x.yaml")
+
+
+def test_train_with_unknown_config_name_is_one_line(capsys, tmp_path):
+    assert main(["train", "--config", "sgn_nope", "--work-dir", str(tmp_path / "w")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("sgn train: error: config not found: sgn_nope (nor a packaged config:") and err.count("\n") == 1
+
+
+def test_version_and_python_dash_m(tmp_path):
+    assert sgn.__version__.count(".") == 2
+    for argv in (["-m", "sgn", "--version"], ["-m", "sgn", "-v", "--version"]):
+        out = subprocess.run([sys.executable, *argv], capture_output=True, text=True, cwd=tmp_path, check=True).stdout
+        assert out.strip() == f"sgn {sgn.__version__}"
+    helped = subprocess.run([sys.executable, "-m", "sgn", "--help"], capture_output=True, text=True, cwd=tmp_path,
+                            check=True).stdout
+    for cmd in ("configs", "verify-data", "predict", "render", "demo"):
+        assert cmd in helped
