@@ -127,7 +127,7 @@ def _bench_layers(case: Case, repeats: int) -> dict:
     x = make()
     with torch.no_grad():
         y = conv(x)  # builds and caches the map on x
-    kmap = next(v.kmap if hasattr(v, "kmap") else v for k, v in x._cache.items() if k[0] == x._token)
+    kmap = next(v.kmap if hasattr(v, "kmap") else v for v in x.kernel_maps.maps())
     pairs = kmap.num_pairs
     with torch.no_grad():
         t_cached = median_time(lambda: conv(x), repeats)

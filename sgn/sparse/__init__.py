@@ -6,13 +6,17 @@
 >>> u = SparseInverseConv3d(64, 32, 3, indice_key="down1")(z)   # back at y's sites
 """
 
-from sgn.sparse.functional import (KernelMap, conv_with_map, scatter_max, scatter_mean, scatter_sum,
-                                   unique_coords)
+from sgn.sparse import functional
+from sgn.sparse.cache import KernelMapCache, MapKey
+from sgn.sparse.conv import conv_with_map
+from sgn.sparse.kernel_maps import KernelMap
+from sgn.sparse.scatter import scatter_max, scatter_mean, scatter_sum, unique_coords
 from sgn.sparse.modules import SparseConv3d, SparseInverseConv3d, SubMConv3d
 from sgn.sparse.ops import backend_info, get_backend, set_backend
 from sgn.sparse.tensor import SparseTensor
 
 __all__ = [
-    "SparseTensor", "SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "KernelMap", "conv_with_map",
+    "SparseTensor", "SubMConv3d", "SparseConv3d", "SparseInverseConv3d", "KernelMap", "KernelMapCache", "MapKey",
+    "conv_with_map", "functional",
     "scatter_sum", "scatter_mean", "scatter_max", "unique_coords", "set_backend", "get_backend", "backend_info",
 ]

@@ -1,4 +1,4 @@
-"""``nn.Module`` wrappers: thin; the work is in ``sgn.sparse.functional``."""
+"""``nn.Module`` wrappers: thin; the work is in ``sgn.sparse.conv``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import torch
 from torch import nn
 
-from sgn.sparse import functional as F
+from sgn.sparse import conv as F
 from sgn.sparse.geometry import IntOr3, triple
 from sgn.sparse.tensor import SparseTensor
 

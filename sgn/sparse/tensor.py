@@ -7,6 +7,7 @@ from typing import Sequence
 
 import torch
 
+from sgn.sparse.cache import KernelMapCache
 from sgn.sparse.geometry import check_key_range
 
 _tokens = itertools.count()
@@ -27,21 +28,45 @@ class SparseTensor:
         batch_size: ``B``; every ``b`` must be in ``[0, B)``.
         check: validate dtypes, shapes, devices and coordinate ranges (costs one sync on GPU).
 
-    Convolutions return a ``SparseTensor`` that shares this tensor's kernel-map cache, so
-    later layers with the same kernel (or ``indice_key``) reuse the maps.
+    Convolutions return a ``SparseTensor`` that shares this tensor's kernel-map cache
+    (:attr:`kernel_maps`), so later layers with the same kernel (or ``indice_key``) reuse the maps.
     """
 
     def __init__(self, features: torch.Tensor, coords: torch.Tensor, spatial_shape: Sequence[int],
-                 batch_size: int, *, check: bool = True, _cache: dict | None = None,
-                 _token: int | None = None):
+                 batch_size: int, *, check: bool = True):
         self.features = features
         self.coords = coords
         self.spatial_shape = tuple(int(s) for s in spatial_shape)
         self.batch_size = int(batch_size)
         if check:
             self._validate()
-        self._cache: dict = {} if _cache is None else _cache
-        self._token = new_coord_token() if _token is None else _token
+        self._maps = KernelMapCache()
+        self._token = new_coord_token()
+
+    @property
+    def kernel_maps(self) -> KernelMapCache:
+        """The kernel-map cache this tensor shares with the tensors derived from it."""
+        return self._maps
+
+    @property
+    def coord_token(self) -> int:
+        """The identity of this tensor's coordinate set (the same for tensors on the same sites)."""
+        return self._token
+
+    def derive(self, features: torch.Tensor, coords: torch.Tensor | None = None,
+               spatial_shape: Sequence[int] | None = None, coord_token: int | None = None) -> "SparseTensor":
+        """A tensor of this family (sharing the kernel-map cache): on the same sites when
+        ``coords`` is None, else on ``coords`` / ``spatial_shape``, the coordinate set
+        ``coord_token`` names (a new one when None). Not validated: for ops that made the sites."""
+        out = SparseTensor(features, self.coords if coords is None else coords,
+                           self.spatial_shape if spatial_shape is None else spatial_shape, self.batch_size,
+                           check=False)
+        out._maps = self._maps
+        if coords is None:
+            out._token = self._token
+        elif coord_token is not None:
+            out._token = coord_token
+        return out
 
     def _validate(self) -> None:
         f, c = self.features, self.coords
@@ -82,8 +107,7 @@ class SparseTensor:
         """Same sites and kernel maps, new ``[N, C']`` features."""
         if features.shape[0] != self.coords.shape[0]:
             raise ValueError(f"replace_features: got {features.shape[0]} rows for {self.coords.shape[0]} sites")
-        return SparseTensor(features, self.coords, self.spatial_shape, self.batch_size, check=False,
-                            _cache=self._cache, _token=self._token)
+        return self.derive(features)
 
     def dense(self) -> torch.Tensor:
         """``[B, C, X, Y, Z]`` with zeros at inactive sites (differentiable)."""

@@ -184,11 +184,12 @@ def test_kernel_maps_are_cached_and_shared_between_layers(backend):
     dense, mask, x = random_sparse(1, (6, 6, 6), 4, 0.3, seed=1)
     c1, c2 = sp.SubMConv3d(4, 4, 3).double(), sp.SubMConv3d(4, 4, 3).double()
     y = c2(c1(x))
-    maps = [v for v in y._cache.values() if isinstance(v, sp.KernelMap)]
+    assert y.kernel_maps is x.kernel_maps
+    maps = [v for v in y.kernel_maps.maps() if isinstance(v, sp.KernelMap)]
     assert len(maps) == 1
     c3 = sp.SubMConv3d(4, 4, (1, 1, 3)).double()
     c3(y)
-    assert len([v for v in y._cache.values() if isinstance(v, sp.KernelMap)]) == 2
+    assert len([v for v in y.kernel_maps.maps() if isinstance(v, sp.KernelMap)]) == 2
 
 
 def test_empty_input_gives_empty_output(backend):

@@ -58,9 +58,9 @@ def test_device_conv_code_on_a_strided_map_and_its_transpose(algo):
 
 
 def test_device_weight_gradient_sums_fixed_chunks_of_rows():
-    """More rows than one 4096-row chunk: partials per chunk, summed in order (float32)."""
+    """More rows than a few 512-row chunks: partials per chunk, summed in order (float32)."""
     dense, mask, x = random_sparse(2, (24, 24, 16), 8, 0.5, seed=8, dtype=torch.float32)
-    assert x.num_sites > 2 * 4096
+    assert x.num_sites > 4 * 512
     nbr = torch.ops.sgn.subm_map(x.coords, list(x.spatial_shape), 2, [3, 3, 3], [1, 1, 1])
     g = torch.randn(x.num_sites, 8)
     ref = reference.conv_weight_grad(x.features.double(), g.double(), nbr, 13)

@@ -12,7 +12,7 @@ def test_dense_round_trip(backend):
     assert torch.equal(x.dense(), dense)
     assert x.batch_size == 3 and x.spatial_shape == (5, 6, 4) and x.coords.dtype == torch.int32
     y = x.replace_features(x.features * 2)
-    assert torch.equal(y.coords, x.coords) and y._cache is x._cache
+    assert torch.equal(y.coords, x.coords) and y.kernel_maps is x.kernel_maps
 
 
 @pytest.mark.parametrize("kwargs,match", [
@@ -75,3 +75,29 @@ def test_bfloat16_conv_close_to_float32(backend):
     ref = conv(x).features
     out = conv.to(torch.bfloat16)(x.replace_features(x.features.bfloat16())).features
     torch.testing.assert_close(out.float(), ref, rtol=0.05, atol=0.05)
+
+
+def test_indice_key_names_one_map_kind_and_geometry_per_site_set():
+    dense, mask, x = random_sparse(1, (6, 6, 6), 3, 0.3, seed=2, dtype=torch.float32)
+    y = sp.SubMConv3d(3, 3, 3, indice_key="a")(x)
+    sp.SubMConv3d(3, 3, 3, indice_key="a")(y)  # the same map again: fine
+    with pytest.raises(ValueError, match=r"indice_key 'a' already names a submanifold map \(kernel_size=\(3, 3, 3\)"):
+        sp.SubMConv3d(3, 3, (1, 1, 3), indice_key="a")(y)
+    with pytest.raises(ValueError, match="indice_key 'a' already names a subm map, cannot reuse it for a conv"):
+        sp.SparseConv3d(3, 3, 3, stride=2, padding=1, indice_key="a")(y)
+    z = sp.SparseConv3d(3, 3, 3, stride=2, padding=1, indice_key="down")(y)
+    sp.SubMConv3d(3, 3, (1, 1, 3), indice_key="a")(z)  # other sites: the name moves on, as in spconv
+    assert len(x.kernel_maps) == 3 and z.kernel_maps is x.kernel_maps
+    assert z.coord_token != x.coord_token and y.coord_token == x.coord_token
+    assert sp.SparseInverseConv3d(3, 3, 3, indice_key="down")(z).coord_token == x.coord_token
+
+
+def test_kernel_map_cache_interface():
+    cache = sp.KernelMapCache()
+    key = sp.MapKey(0, "subm", (3, 3, 3))
+    assert cache.get(key) is None and cache.named("k") is None
+    assert cache.put(key, "map") == "map" and cache.get(key) == "map"
+    cache.name("k", key)
+    assert cache.named("k") == (key, "map") and cache.maps() == ["map"] and len(cache) == 1
+    cache.name(None, key)  # no name: nothing to record
+    assert "1 maps" in repr(cache)

@@ -1,0 +1,111 @@
+"""Sparse convolution with autograd, given a kernel map (:mod:`sgn.sparse.kernel_maps`).
+
+The conv is ``out[i] = bias + sum_k x[nbr[i, k]] @ W[k]`` with ``W [K, Cin, Cout]``; its input
+gradient is the same conv over the transposed map with ``W[k]^T``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sgn.sparse import ops
+from sgn.sparse.geometry import triple
+from sgn.sparse.kernel_maps import KernelMap, inverse_record, strided_kernel_map, subm_kernel_map
+from sgn.sparse.tensor import SparseTensor
+
+
+class _SparseConvFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, kmap: KernelMap):
+        ctx.kmap = kmap
+        ctx.has_bias = bias is not None
+        ctx.save_for_backward(x, weight)
+        return ops.conv_forward(x, weight, bias, kmap.nbr, kmap.centre)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        x, weight = ctx.saved_tensors
+        kmap: KernelMap = ctx.kmap
+        grad_out = grad_out.contiguous()
+        gx = gw = gb = None
+        if ctx.needs_input_grad[0]:
+            wt = weight.transpose(1, 2).contiguous()
+            if kmap.symmetric:  # the transposed map is the map itself with offsets mirrored
+                gx = ops.conv_forward(grad_out, wt, None, kmap.nbr, kmap.centre, 0, True)
+            else:
+                gx = ops.conv_forward(grad_out, wt, None, kmap.transposed(), kmap.centre)
+        if ctx.needs_input_grad[1]:
+            gw = ops.conv_weight_grad(x, grad_out, kmap.nbr, kmap.centre)
+        if ctx.has_bias and ctx.needs_input_grad[2]:
+            gb = grad_out.sum(0)
+        return gx, gw, gb, None
+
+
+def _autocast_dtype(device_type: str) -> torch.dtype | None:
+    """The autocast dtype in force for ``device_type``, or None."""
+    if device_type in ("cuda", "cpu") and torch.is_autocast_enabled(device_type):
+        return torch.get_autocast_dtype(device_type)
+    return None
+
+
+def conv_with_map(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                  kmap: KernelMap) -> torch.Tensor:
+    """Apply a conv given its map. features ``[N_in, Cin]``, weight ``[K, Cin, Cout]`` -> ``[N_out, Cout]``.
+
+    Under autocast the conv runs in the autocast dtype, like ``F.conv3d``: features, weight and
+    bias are cast to it (differentiably) and the output has it; the kernels accumulate in float32.
+    Outside autocast features and weight must share a dtype."""
+    amp = _autocast_dtype(features.device.type)
+    if amp is not None and features.is_floating_point():
+        features, weight = features.to(amp), weight.to(amp)
+        bias = None if bias is None else bias.to(amp)
+    if features.shape[0] != kmap.n_in:
+        raise ValueError(f"features has {features.shape[0]} rows, the kernel map expects {kmap.n_in}")
+    if weight.shape[0] != kmap.nbr.shape[1]:
+        raise ValueError(f"weight has {weight.shape[0]} kernel offsets, the kernel map {kmap.nbr.shape[1]}")
+    if features.shape[1] != weight.shape[1]:
+        raise ValueError(f"features have {features.shape[1]} channels, the weight expects {weight.shape[1]}")
+    if features.dtype != weight.dtype:
+        raise ValueError(f"features are {features.dtype} but the weight is {weight.dtype}")
+    return _SparseConvFn.apply(features.contiguous(), weight.contiguous(),
+                               None if bias is None else bias.contiguous(), kmap)
+
+
+def sparse_conv(x: SparseTensor, weight: torch.Tensor, bias: torch.Tensor | None, kernel_size, stride=1,
+                padding=0, dilation=1, subm: bool = False, indice_key: str | None = None) -> SparseTensor:
+    """Sparse conv of ``x`` with weight ``[Cout, kx, ky, kz, Cin]`` -> ``SparseTensor``."""
+    kernel_size, stride = triple(kernel_size, "kernel_size"), triple(stride, "stride")
+    padding, dilation = triple(padding, "padding"), triple(dilation, "dilation")
+    w = _weight_kio(weight, kernel_size, x)
+    if subm:
+        kmap = subm_kernel_map(x, kernel_size, dilation, indice_key)
+        return x.derive(conv_with_map(x.features, w, bias, kmap))
+    rec = strided_kernel_map(x, kernel_size, stride, padding, dilation, indice_key)
+    out = conv_with_map(x.features, w, bias, rec.kmap)
+    return x.derive(out, rec.out_coords, rec.out_shape, rec.out_token)
+
+
+def sparse_inverse_conv(x: SparseTensor, weight: torch.Tensor, bias: torch.Tensor | None, kernel_size,
+                        indice_key: str) -> SparseTensor:
+    """Inverse of the strided conv named ``indice_key``: restores its input sites exactly."""
+    kernel_size = triple(kernel_size, "kernel_size")
+    rec = inverse_record(x, indice_key)
+    if rec.kernel_size != kernel_size:
+        raise ValueError(f"SparseInverseConv3d kernel_size {kernel_size} differs from the kernel_size "
+                         f"{rec.kernel_size} of the conv with indice_key {indice_key!r}")
+    w = _weight_kio(weight, kernel_size, x)
+    out = conv_with_map(x.features, w, bias, rec.kmap.reversed())
+    return x.derive(out, rec.in_coords, rec.in_shape, rec.in_token)
+
+
+def _weight_kio(weight: torch.Tensor, kernel_size, x: SparseTensor) -> torch.Tensor:
+    """``[Cout, kx, ky, kz, Cin]`` -> ``[K, Cin, Cout]`` (differentiable)."""
+    if weight.dim() != 5 or tuple(weight.shape[1:4]) != tuple(kernel_size):
+        raise ValueError(f"weight must be [out, {kernel_size[0]}, {kernel_size[1]}, {kernel_size[2]}, in], "
+                         f"got {tuple(weight.shape)}")
+    if x.features.shape[1] != weight.shape[4]:
+        raise ValueError(f"input has {x.features.shape[1]} channels, the layer expects {weight.shape[4]}")
+    if x.features.device != weight.device:
+        raise ValueError(f"input is on {x.features.device} but the weight on {weight.device}")
+    k = kernel_size[0] * kernel_size[1] * kernel_size[2]
+    return weight.permute(1, 2, 3, 4, 0).reshape(k, weight.shape[4], weight.shape[0])

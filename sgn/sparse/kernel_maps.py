@@ -1,0 +1,115 @@
+"""Kernel maps: which input row each output row reads at each kernel offset, built once per
+coordinate set and conv geometry and kept in the tensor family's :class:`KernelMapCache`.
+
+Kernel map: ``nbr [N_out, K] int32``, the input row read by output row i at kernel offset k
+(weight order: x slowest, z fastest), or -1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import torch
+
+from sgn.sparse import ops
+from sgn.sparse.cache import MapKey
+from sgn.sparse.geometry import conv_output_shape
+from sgn.sparse.tensor import SparseTensor, new_coord_token
+
+
+@dataclass
+class KernelMap:
+    """A cached kernel map from ``n_in`` input sites to ``nbr.shape[0]`` output sites."""
+
+    nbr: torch.Tensor                  # [N_out, K] int32
+    n_in: int
+    centre: int = -1                   # offset with nbr[:, centre] == arange (submanifold), else -1
+    symmetric: bool = False            # nbr^T == nbr with offsets mirrored (submanifold, odd kernel)
+    _transposed: torch.Tensor | None = field(default=None, repr=False)
+
+    def transposed(self) -> torch.Tensor:
+        """``[N_in, K]``: the output row that reads input j at offset k, or -1."""
+        if self._transposed is None:
+            if self.symmetric:
+                self._transposed = self.nbr.flip(1).contiguous()
+            else:
+                self._transposed = ops.invert_map(self.nbr, self.n_in)
+        return self._transposed
+
+    def reversed(self) -> "KernelMap":
+        """The map of the inverse conv: outputs and inputs swapped, offsets kept."""
+        return KernelMap(self.transposed(), self.nbr.shape[0], self.centre, self.symmetric, self.nbr)
+
+    @property
+    def num_pairs(self) -> int:
+        return int((self.nbr >= 0).sum())
+
+
+@dataclass
+class ConvRecord:
+    """What a strided conv leaves in the cache: its map, its output sites, and what the
+    inverse conv sharing its ``indice_key`` needs to restore the input sites."""
+
+    kmap: KernelMap
+    kernel_size: tuple[int, int, int]
+    out_coords: torch.Tensor
+    in_coords: torch.Tensor
+    in_shape: tuple[int, int, int]
+    in_token: int
+    out_token: int
+    out_shape: tuple[int, int, int]
+
+
+def subm_kernel_map(x: SparseTensor, kernel_size: Sequence[int], dilation: Sequence[int],
+                    indice_key: str | None = None) -> KernelMap:
+    """The submanifold map of ``x`` (cached per coordinate set, kernel and dilation)."""
+    kernel_size, dilation = tuple(kernel_size), tuple(dilation)
+    if any(k % 2 == 0 for k in kernel_size):
+        raise ValueError(f"submanifold conv needs an odd kernel_size, got {kernel_size}")
+    cache = x.kernel_maps
+    key = MapKey(x.coord_token, "subm", kernel_size, dilation=dilation)
+    kmap = cache.get(key)
+    if kmap is None:
+        cache.check_name(indice_key, key)
+        n = x.coords.shape[0]
+        k_total = kernel_size[0] * kernel_size[1] * kernel_size[2]
+        if k_total == 1:
+            nbr = torch.arange(n, dtype=torch.int32, device=x.coords.device).unsqueeze(1)
+        else:
+            nbr = ops.subm_map(x.coords.contiguous(), list(x.spatial_shape), x.batch_size,
+                               list(kernel_size), list(dilation))
+        kmap = cache.put(key, KernelMap(nbr, n, centre=k_total // 2, symmetric=True))
+    cache.name(indice_key, key)
+    return kmap
+
+
+def strided_kernel_map(x: SparseTensor, kernel_size, stride, padding, dilation,
+                       indice_key: str | None = None) -> ConvRecord:
+    """The map of a generalized (strided) conv of ``x`` and its output sites (cached)."""
+    out_shape = conv_output_shape(x.spatial_shape, kernel_size, stride, padding, dilation)
+    cache = x.kernel_maps
+    key = MapKey(x.coord_token, "conv", tuple(kernel_size), tuple(stride), tuple(padding), tuple(dilation))
+    rec = cache.get(key)
+    if rec is None:
+        cache.check_name(indice_key, key)
+        out_coords, nbr = ops.conv_map(x.coords.contiguous(), list(x.spatial_shape), x.batch_size,
+                                       list(kernel_size), list(stride), list(padding), list(dilation),
+                                       list(out_shape))
+        rec = cache.put(key, ConvRecord(KernelMap(nbr, x.coords.shape[0]), tuple(kernel_size), out_coords,
+                                        x.coords, x.spatial_shape, x.coord_token, new_coord_token(), out_shape))
+    cache.name(indice_key, key)
+    return rec
+
+
+def inverse_record(x: SparseTensor, indice_key: str) -> ConvRecord:
+    """The record of the strided conv named ``indice_key`` whose output sites ``x`` is on."""
+    named = x.kernel_maps.named(indice_key)
+    if named is None or named[0].kind != "conv":
+        raise ValueError(f"SparseInverseConv3d: no strided SparseConv3d with indice_key {indice_key!r} "
+                         "ran on an ancestor of this tensor")
+    rec: ConvRecord = named[1]
+    if rec.out_token != x.coord_token:
+        raise ValueError(f"SparseInverseConv3d: the input's sites are not the output sites of the conv with "
+                         f"indice_key {indice_key!r}")
+    return rec
