@@ -8,6 +8,9 @@ numpy rasterizer: every visible voxel is splatted as the pre-rasterized sprite o
 shaded unit cube and a z-buffer keeps the nearest surface, so a full
 256×256×32 scene renders in about a second without any GPU or 3D library.
 Empty (0) and ignored (255) voxels are not drawn.
+
+``--html`` writes the interactive viewer of :mod:`sgn.engine.viewer`, ``--ply`` the voxel
+surface as a coloured binary PLY mesh, ``--video`` a sequence of volumes as a video.
 """
 
 from __future__ import annotations
@@ -203,18 +206,189 @@ def png_path(out: str | Path) -> Path:
     return out if out.suffix else out.with_name(out.name + ".png")
 
 
+# ------------------------------------------------------------------------- PLY mesh
+
+# the six face directions: (axis, sign); a face is written where a voxel's neighbour that way is empty
+_FACES = [(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]
+
+
+def voxel_mesh(labels: np.ndarray, colors: np.ndarray, voxel_size: float = 1.0,
+               origin: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The surface of the labelled voxels: ``(vertices [4F, 3] float32 metres, colours [4F, 3] uint8,
+    triangles [2F, 3] int32)``, one quad (two triangles, outward normals) per voxel face whose
+    neighbour is empty, ignored or outside the grid; faces between two labelled voxels are inside."""
+    labels = np.asarray(labels)
+    K = len(colors)
+    occ = _valid_mask(labels, K)
+    pad = np.pad(occ, 1)
+    X, Y, Z = occ.shape
+    verts, cols, tris = [], [], []
+    n = 0
+    for axis, sign in _FACES:
+        sl = [slice(1, 1 + X), slice(1, 1 + Y), slice(1, 1 + Z)]
+        sl[axis] = slice(1 + sign, 1 + sign + occ.shape[axis])
+        ijk = np.argwhere(occ & ~pad[tuple(sl)])
+        if not len(ijk):
+            continue
+        u, v = (axis + 1) % 3, (axis + 2) % 3
+        quad = np.zeros((4, 3))
+        quad[:, axis] = 1.0 if sign > 0 else 0.0
+        order = [(0, 0), (1, 0), (1, 1), (0, 1)] if sign > 0 else [(0, 0), (0, 1), (1, 1), (1, 0)]
+        for k, (a, b) in enumerate(order):
+            quad[k, u], quad[k, v] = a, b
+        corners = (ijk[:, None, :] + quad[None]).reshape(-1, 3)
+        verts.append(np.asarray(origin, dtype=np.float64) + corners * float(voxel_size))
+        cols.append(np.repeat(np.asarray(colors, dtype=np.uint8)[labels[tuple(ijk.T)].astype(np.int64)], 4, axis=0))
+        base = n + 4 * np.arange(len(ijk))[:, None]
+        tris.append(np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(-1, 3))
+        n += 4 * len(ijk)
+    if not verts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros((0, 3), np.int32)
+    return (np.concatenate(verts).astype(np.float32), np.concatenate(cols),
+            np.concatenate(tris).astype(np.int32))
+
+
+def write_ply(out: str | Path, labels: np.ndarray, colors: np.ndarray, voxel_size: float = 1.0,
+              origin: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[Path, int]:
+    """Binary little-endian PLY of :func:`voxel_mesh` (vertex x, y, z float + red, green, blue
+    uchar; triangles as ``list uchar int``), for MeshLab / Open3D / Blender. Returns the path
+    and the number of voxel faces."""
+    from sgn.data.io import write_bytes_atomic
+
+    v, c, t = voxel_mesh(labels, colors, voxel_size, origin)
+    vert = np.empty(len(v), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    vert["x"], vert["y"], vert["z"] = v[:, 0], v[:, 1], v[:, 2]
+    vert["r"], vert["g"], vert["b"] = c[:, 0], c[:, 1], c[:, 2]
+    face = np.empty(len(t), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"] = 3
+    face["i"] = t
+    header = ("ply\nformat binary_little_endian 1.0\ncomment sgn voxel mesh: one quad per visible voxel face\n"
+              f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+              f"element face {len(t)}\nproperty list uchar int vertex_indices\nend_header\n")
+    out = Path(out)
+    write_bytes_atomic(out, header.encode("ascii") + vert.tobytes() + face.tobytes())
+    return out, len(t) // 2
+
+
+# ------------------------------------------------------------------------- video
+
+def video_frame(labels: np.ndarray, colors: np.ndarray, caption: str = "") -> np.ndarray:
+    """One video frame ``[H, W, 3]`` uint8 RGB: bird's-eye view | 3D view, caption on top."""
+    import cv2
+
+    scale = max(1, 512 // max(np.asarray(labels).shape[:2]))
+    bev = render_bev(labels, colors, scale=scale)
+    view = render_3d(labels, colors, scale=float(scale))
+    H = max(bev.shape[0], view.shape[0]) + 28
+    frame = np.full((H + H % 2, bev.shape[1] + view.shape[1] + 8 + (bev.shape[1] + view.shape[1]) % 2, 3), 255,
+                    dtype=np.uint8)
+    frame[28:28 + bev.shape[0], :bev.shape[1]] = bev
+    frame[28:28 + view.shape[0], bev.shape[1] + 8:bev.shape[1] + 8 + view.shape[1]] = view
+    if caption:
+        cv2.putText(frame, caption, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (30, 30, 30), 1, cv2.LINE_AA)
+    return frame
+
+
+def volume_files(inputs: Sequence[str | Path]) -> list[Path]:
+    """The ``.label`` / ``.npy`` files of ``inputs`` (files as given; folders: their files, sorted)."""
+    files: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix in (".label", ".npy") and q.is_file())
+            if not found:
+                raise FileNotFoundError(f"{p}: no .label or .npy volumes in this folder")
+            files.extend(found)
+        else:
+            files.append(p)
+    return files
+
+
+def write_video(out: str | Path, files: Sequence[Path], table, grid_size: Sequence[int] | None = None,
+                fps: float = 10.0, progress: bool = True) -> tuple[Path, int]:
+    """A video of a sequence of volumes (one frame each, bird's-eye | 3D view), with OpenCV's
+    writer (``.mp4``: mp4v, ``.avi``: MJPG). Returns the path and the frame count."""
+    import cv2
+
+    from sgn.data.io import atomic_path
+    from sgn.engine.common import read_volume
+
+    out = Path(out)
+    if out.suffix.lower() not in (".mp4", ".avi"):
+        raise ValueError(f"{out}: the video must be .mp4 or .avi")
+    if not files:
+        raise ValueError("no volumes for the video")
+    it = files
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(files, desc="video", unit="frame", dynamic_ncols=True)
+    writer = None
+    size = None
+    with atomic_path(out) as tmp:
+        tmp_video = tmp.with_suffix(out.suffix)  # OpenCV picks the container from the suffix
+        try:
+            for path in it:
+                frame = video_frame(read_volume(path, table, grid_size), table.colors, caption=Path(path).stem)
+                if writer is None:
+                    size = (frame.shape[1], frame.shape[0])
+                    fourcc = cv2.VideoWriter_fourcc(*("mp4v" if out.suffix.lower() == ".mp4" else "MJPG"))
+                    writer = cv2.VideoWriter(str(tmp_video), fourcc, float(fps), size)
+                    if not writer.isOpened():
+                        raise OSError(f"{out}: OpenCV cannot write this video format")
+                elif (frame.shape[1], frame.shape[0]) != size:
+                    raise ValueError(f"{path}: another grid than the first volume of the video")
+                writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        except BaseException:
+            if writer is not None:
+                writer.release()
+            tmp_video.unlink(missing_ok=True)
+            raise
+        writer.release()
+        import os
+
+        os.replace(tmp_video, tmp)
+    return out, len(files)
+
+
 # ------------------------------------------------------------------------- command line
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("inputs", nargs="+", metavar="LABEL_OR_NPY",
                         help="voxel volumes: .label (raw benchmark ids, uint16) or .npy (training ids, "
-                             "e.g. *_1_1.npy); several give one row each")
-    parser.add_argument("--out", required=True, help="PNG to write")
+                             "e.g. *_1_1.npy); several give one row each (PNG) or one layer each (HTML, "
+                             "e.g. prediction then ground truth); --video: files or folders of them, in order")
+    parser.add_argument("--out", default=None, help="PNG to write (bird's-eye and 3D view)")
+    parser.add_argument("--html", default=None, metavar="OUT.html",
+                        help="interactive 3D viewer, one self-contained HTML file")
+    parser.add_argument("--ply", default=None, metavar="OUT.ply", help="the occupied voxels as a coloured mesh "
+                        "(binary PLY, one input)")
+    parser.add_argument("--video", default=None, metavar="OUT.mp4", help="a video of the inputs in order "
+                        "(a sequence's predictions), one frame each")
+    parser.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
     parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360"],
                         help="class table for colours and the raw-id map (default: semantickitti)")
     parser.add_argument("--grid-size", nargs=3, type=int, default=None, metavar=("X", "Y", "Z"),
                         help="grid of .label files (default 256 256 32)")
+    parser.add_argument("--voxel-size", type=float, default=None,
+                        help="metres per voxel for --html / --ply (default: 51.2 m / the grid's X)")
+    parser.add_argument("--origin", nargs=3, type=float, default=[0.0, -25.6, -2.0], metavar=("X", "Y", "Z"),
+                        help="lower corner of the volume for --html / --ply (default 0 -25.6 -2)")
+    parser.add_argument("--calib", default=None, help="--html: the camera (a KITTI calib.txt or 3x3 / 3x4 matrix) "
+                        "whose frustum is drawn (default: SemanticKITTI's)")
+    parser.add_argument("--image-size", nargs=2, type=int, default=[370, 1220], metavar=("H", "W"),
+                        help="--html: image size of that camera (default 370 1220)")
     parser.add_argument("--titles", nargs="+", default=None, help="one title per input (default: file names)")
+
+
+def viewer_frustum(calib: str | None, image_hw: Sequence[int], voxel_size: float, grid_x: int) -> np.ndarray:
+    """The camera frustum drawn in the viewer: ``calib``'s camera (default: SemanticKITTI's mounting)."""
+    from sgn.data.camera import KITTI_P2, frustum_corners, mounting, read_intrinsics
+
+    P, Tr = KITTI_P2, None
+    if calib:
+        P, Tr, _ = read_intrinsics(calib)
+    return frustum_corners(P, mounting() if Tr is None else Tr, image_hw, depth=0.4 * voxel_size * grid_x)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -226,11 +400,36 @@ def run(args: argparse.Namespace) -> int:
     grid = tuple(args.grid_size) if args.grid_size else None
     if grid is not None and any(g < 1 for g in grid):
         raise ValueError(f"--grid-size must be positive, got {' '.join(map(str, grid))}")
-    check_output_path(png_path(args.out))
+    if not (args.out or args.html or args.ply or args.video):
+        raise ValueError("nothing to write: give --out PNG, --html OUT.html, --ply OUT.ply and/or --video OUT.mp4")
+    if args.voxel_size is not None and not args.voxel_size > 0:
+        raise ValueError(f"--voxel-size must be positive, got {args.voxel_size}")
+    for path in (png_path(args.out) if args.out else None, args.html, args.ply, args.video):
+        if path:
+            check_output_path(path)
+    if args.video:
+        out, n = write_video(args.video, volume_files(args.inputs), table, grid, fps=args.fps)
+        print(f"wrote {out} ({n} frames)")
+        if not (args.out or args.html or args.ply):
+            return 0
     titles = args.titles or [Path(p).name for p in args.inputs]
     if len(titles) != len(args.inputs):
         raise ValueError(f"{len(titles)} titles for {len(args.inputs)} inputs")
     volumes = [(t, read_volume(p, table, grid)) for t, p in zip(titles, args.inputs)]
-    out = render_volumes(volumes, table.colors, table.names, args.out)
-    print(f"wrote {out}")
+    shape = volumes[0][1].shape
+    voxel = args.voxel_size or 51.2 / shape[0]
+    if args.out:
+        out = render_volumes(volumes, table.colors, table.names, args.out)
+        print(f"wrote {out}")
+    if args.ply:
+        if len(volumes) != 1:
+            raise ValueError(f"--ply writes one volume, got {len(volumes)} inputs")
+        out, faces = write_ply(args.ply, volumes[0][1], table.colors, voxel, args.origin)
+        print(f"wrote {out} ({faces} voxel faces)")
+    if args.html:
+        from sgn.engine.viewer import write_viewer
+
+        frustum = viewer_frustum(args.calib, args.image_size, voxel, shape[0])
+        out = write_viewer(args.html, volumes, table.names, table.colors, voxel, args.origin, frustum)
+        print(f"wrote {out}")
     return 0
