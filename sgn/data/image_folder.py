@@ -1,0 +1,217 @@
+"""Your own camera: a folder of images (plus depth, or a right camera) as an SSC dataset.
+
+:class:`ImageFolderDataset` is an :class:`~sgn.data.dataset.SSCDataset` whose one sequence is
+the image folder, sorted by file name; a sample is built by the same code as a SemanticKITTI
+sample, so a frame of a SemanticKITTI-layout sequence gives the same model input either way.
+What differs is where the pieces come from:
+
+- **images** of any size: fitted to the config's ``data.image_size`` (:func:`sgn.data.camera.fit_transform`:
+  crop, or resize then centre crop), the camera matrix adjusted to match;
+- **the camera**: ``P`` (3x4) from the intrinsics file, ``Tr`` (volume frame -> camera) from the
+  calib file, an extrinsics file or the SemanticKITTI mounting (:mod:`sgn.data.camera`);
+- **points**: back-projected from your depth maps (``.npy`` in metres, or 16-bit ``.png``
+  divided by ``depth_scale``; 0, negative and non-finite values mean "no depth") at the
+  image's own resolution, or from SGBM stereo depth with a right-camera folder;
+- **temporal frames** (SGN-T/L, ``sgn_tiny``): a KITTI ``poses.txt`` with one camera pose per
+  image; without one only single-frame configs (``data.frames: [0]``, SGN-S) can run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from sgn.data import io
+from sgn.data.camera import apply_fit, fit_projection, fit_transform
+from sgn.data.dataset import SSCDataset
+from sgn.data.projection import lidar_poses_from_camera
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+SEQUENCE = "camera"
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: image folder not found")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    if not files:
+        raise FileNotFoundError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return files
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """``(H, W)`` of an image, from the PNG header when it is one, else by decoding it."""
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+    return io.read_image(path).shape[:2]
+
+
+def read_user_depth(path: Path, depth_scale: float) -> np.ndarray:
+    """Depth in metres, float32 ``[H, W]``; pixels without depth are NaN (dropped when back-projected)."""
+    if path.suffix == ".npy":
+        d = io.load_npy(path, what="depth map")
+        if d.ndim == 3 and d.shape[0] == 1:
+            d = d[0]
+        if d.ndim != 2 or not np.issubdtype(d.dtype, np.number):
+            raise ValueError(f"{path}: expected a 2-D depth map of numbers (metres), found {d.dtype} {d.shape}")
+        d = d.astype(np.float32)
+    else:
+        import cv2
+
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise ValueError(f"{path}: not a readable depth image")
+        if raw.ndim != 2 or raw.dtype != np.uint16:
+            raise ValueError(f"{path}: expected a single-channel 16-bit PNG depth map, found {raw.dtype} with "
+                             f"{1 if raw.ndim == 2 else raw.shape[2]} channel(s)")
+        d = raw.astype(np.float32) / np.float32(depth_scale)
+    if not (d[np.isfinite(d)] > 0).any():
+        raise ValueError(f"{path}: no pixel has a positive depth")
+    d = d.copy()
+    d[~np.isfinite(d) | (d <= 0)] = np.nan
+    return d
+
+
+class ImageFolderDataset(SSCDataset):
+    """The images of ``images`` (sorted by name) as samples without labels.
+
+    Args:
+        images: folder of images.
+        data_cfg: the config's ``data:`` section (grid, volume, image size, frames, classes).
+        P: ``[3, 4]`` projection matrix of the images as they are on disk.
+        Tr: ``[4, 4]`` volume frame -> camera.
+        depth: folder of depth maps named like the images (``<stem>.npy`` or ``<stem>.png``).
+        right_images: folder of right-camera images named like the left ones (SGBM stereo).
+        baseline: stereo baseline in metres (with ``right_images``).
+        depth_scale: 16-bit PNG depth units per metre (KITTI: 256, millimetres: 1000).
+        resize: ``auto`` / ``crop`` / ``fit`` (:func:`sgn.data.camera.fit_transform`).
+        poses: KITTI ``poses.txt`` with one camera pose per image (temporal configs).
+        max_z: keep back-projected points with ``x`` below this (SPEC §6.1).
+    """
+
+    def __init__(self, images: str | Path, data_cfg: dict[str, Any], P: np.ndarray, Tr: np.ndarray,
+                 depth: str | Path | None = None, right_images: str | Path | None = None,
+                 baseline: float | None = None, depth_scale: float = 256.0, resize: str = "auto",
+                 poses: str | Path | None = None, max_z: float = 80.0) -> None:
+        self.dataset_name = "kitti360" if str(data_cfg.get("dataset", "")).lower() == "kitti360" else "semantickitti"
+        self.image_files = list_images(images)
+        self.names = [p.stem for p in self.image_files]
+        if len(set(self.names)) != len(self.names):
+            dup = sorted({n for n in self.names if self.names.count(n) > 1})
+            raise ValueError(f"{images}: several images share a name: {', '.join(dup[:3])} (e.g. a .png and a .jpg)")
+        if (depth is None) == (right_images is None):
+            raise ValueError("give either a depth folder (--depth) or a right-camera folder (--right-images)")
+        self.depth_files: list[Path] | None = None
+        self.right_files: list[Path] | None = None
+        if depth is not None:
+            self.depth_files = self._match(Path(depth), "depth map", (".npy", ".png"))
+        else:
+            self.right_files = self._match(Path(right_images), "right image", IMAGE_SUFFIXES)
+            if baseline is None or not baseline > 0:
+                raise ValueError("stereo (--right-images) needs the baseline in metres (--baseline B, e.g. 0.54)")
+        self.baseline = baseline
+        if not depth_scale > 0:
+            raise ValueError(f"depth scale must be positive, got {depth_scale}")
+        self.depth_scale = float(depth_scale)
+        self.max_z = float(max_z)
+        self.P_image = np.asarray(P, dtype=np.float64)
+        self.Tr_user = np.asarray(Tr, dtype=np.float64)
+        crop = [int(v) for v in data_cfg.get("image_size", (370, 1220))]
+        self.source_hw = image_size(self.image_files[0])
+        self.fit = fit_transform(self.source_hw, crop, resize)
+        self.P_fit = fit_projection(self.P_image, *self.fit)
+        frames = [int(f) for f in data_cfg.get("frames", [0])]
+        self.camera_poses = None
+        if poses is not None:
+            cam = io.read_poses(poses)
+            if len(cam) != len(self.image_files):
+                raise ValueError(f"{poses}: {len(cam)} poses for {len(self.image_files)} images in {images} "
+                                 "(one camera pose per image, in file-name order)")
+            self.camera_poses = cam
+        elif len(frames) > 1:
+            raise ValueError(f"the config uses {len(frames)} frames (data.frames = {frames}), which need the camera's "
+                             "poses: pass --poses poses.txt (KITTI format, one line per image), or use a single-frame "
+                             "config (data.frames: [0], e.g. sgn_s_semantickitti) for a bare image folder")
+        kwargs = {k: data_cfg[k] for k in ("frames", "grid_size", "voxel_size", "origin", "image_size", "num_classes",
+                                           "full_projection", "crop_points") if data_cfg.get(k) is not None}
+        super().__init__(Path(images), "test", sequences=[SEQUENCE], with_labels=False, **kwargs)
+
+    def _match(self, folder: Path, what: str, suffixes: Sequence[str]) -> list[Path]:
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{folder}: {what} folder not found")
+        by_stem: dict[str, Path] = {}
+        for p in sorted(folder.iterdir()):
+            if p.suffix.lower() in suffixes and p.is_file():
+                by_stem.setdefault(p.stem, p)
+        missing = [n for n in self.names if n not in by_stem]
+        if missing:
+            raise FileNotFoundError(f"{folder}: no {what} for {len(missing)} of {len(self.names)} images "
+                                    f"(e.g. {', '.join(missing[:3])}; expected <image name>"
+                                    f"{' or '.join(suffixes[:2])})")
+        return [by_stem[n] for n in self.names]
+
+    # ------------------------------------------------------------------ layout hooks
+    def _seq_dir(self, seq: str) -> Path:
+        return self.root
+
+    def _list_keyframes(self, seq: str) -> list[str] | None:
+        return [f"{i:06d}" for i in range(len(self.image_files))]
+
+    def _load_sequence_info(self, seq: str) -> dict[str, Any]:
+        n = len(self.image_files)
+        if self.camera_poses is not None:
+            lidar = lidar_poses_from_camera(self.camera_poses, self.Tr_user)
+            poses = {i: lidar[i] for i in range(n)}
+        else:
+            poses = {i: np.eye(4) for i in range(n)}
+        return {"P2": self.P_fit, "K": self.P_fit[:3, :3].copy(), "Tr": self.Tr_user, "poses": poses, "num_frames": n}
+
+    def _image_path(self, seq: str, frame: int) -> Path:
+        return self.image_files[frame]
+
+    # ------------------------------------------------------------------ loading
+    def load_image(self, seq: str, frame: int) -> np.ndarray:
+        path = self.image_files[frame]
+        rgb = io.read_image(path)
+        if rgb.shape[:2] != tuple(self.source_hw):
+            raise ValueError(f"{path}: image is {rgb.shape[0]}x{rgb.shape[1]} but {self.image_files[0].name} is "
+                             f"{self.source_hw[0]}x{self.source_hw[1]} (one camera: all images of one size)")
+        return apply_fit(rgb, *self.fit, self.image_size)
+
+    def frame_depth(self, frame: int) -> np.ndarray:
+        """Depth in metres of image ``frame`` at its own resolution (NaN: none)."""
+        h, w = self.source_hw
+        if self.depth_files is not None:
+            path = self.depth_files[frame]
+            d = read_user_depth(path, self.depth_scale)
+        else:
+            from sgn.data.depth import sgbm_depth
+
+            path = self.right_files[frame]
+            right = io.read_image(path)
+            left = io.read_image(self.image_files[frame])
+            if right.shape != left.shape:
+                raise ValueError(f"{path}: right image is {right.shape[0]}x{right.shape[1]}, the left one "
+                                 f"{left.shape[0]}x{left.shape[1]}")
+            d = sgbm_depth(left, right, self.baseline * float(self.P_image[0, 0]))
+        if d.shape != (h, w):
+            raise ValueError(f"{path}: depth map is {d.shape[0]}x{d.shape[1]} but its image "
+                             f"{self.image_files[frame].name} is {h}x{w}")
+        return d
+
+    def load_points(self, seq: str, frame: int) -> np.ndarray:
+        from sgn.data.depth import depth_to_points
+
+        return depth_to_points(self.frame_depth(frame), self.P_image, self.Tr_user, self.max_z)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = super().__getitem__(index)
+        sample["meta"]["name"] = self.names[index]
+        sample["meta"]["image"] = str(self.image_files[index])
+        sample["meta"]["num_points"] = int(len(sample["points"]))
+        return sample
