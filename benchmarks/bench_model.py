@@ -220,6 +220,14 @@ def _child(args_list: list[str]) -> dict | list:
     return json.loads(line[0][len("RESULT "):])
 
 
+def markdown_table(rows: list[list[str]]) -> str:
+    """rows[0] is the header; columns padded to their widest cell."""
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)
+
+
 def fmt_table(results: list[dict]) -> str:
     head = ["model", "SGM", "dtype", "seeds", "total s", "min s"] + [f"{s} s" for s in STAGES] + ["peak MiB"]
     rows = [head]
@@ -227,10 +235,7 @@ def fmt_table(results: list[dict]) -> str:
         rows.append([r["model"], r["sgm"], r.get("amp", "fp32"), str(r["seeds"]), f"{r['latency_s']:.4f}",
                      f"{r['latency_min_s']:.4f}"]
                     + [f"{r['stages_s'][s]:.4f}" for s in STAGES] + [f"{r['peak_mem_bytes'] / 2**20:.0f}"])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
-    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return "\n".join(lines)
+    return markdown_table(rows)
 
 
 def main(argv: list[str] | None = None) -> int:

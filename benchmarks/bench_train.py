@@ -28,7 +28,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 sys.path.insert(0, ROOT)
 
-from bench_model import _setup, autocast  # noqa: E402
+from bench_model import _setup, autocast, markdown_table  # noqa: E402
 
 DEFAULT_MODELS = ["sgn_s_semantickitti", "sgn_l_semantickitti", "sgn_t_semantickitti"]
 
@@ -107,10 +107,7 @@ def fmt_table(results: list[dict]) -> str:
     rows = [head] + [[r["model"], str(r["batch"]), r["amp"], r["gpu"] or r["device"], str(r["seeds"]),
                       f"{r['step_s']:.4f}", f"{r['step_min_s']:.4f}",
                       "-" if r["peak_mem_bytes"] is None else f"{r['peak_mem_bytes'] / 2**20:.0f}"] for r in results]
-    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
-    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return "\n".join(lines)
+    return markdown_table(rows)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,7 +9,10 @@
 
 namespace sgn {
 
-constexpr int64_t kGradChunk = 4096;  // output rows per partial weight gradient (both devices)
+constexpr int64_t kGradChunk = 4096;       // output rows per partial weight gradient (CPU kernels)
+// The CUDA fused weight gradient (and its host twin, algo 3) sums shorter chunks: one thread
+// walks a chunk, and more, shorter chunks keep a GPU busy when K * Cin * Cout is small.
+constexpr int64_t kDeviceGradChunk = 512;
 
 // Fused path, output element (i, c): bias[c] + sum_k sum_ci x[nbr[i, k], ci] * w[k, ci, c].
 template <typename scalar_t, typename acc_t>

@@ -21,22 +21,31 @@
 
 namespace sgn {
 
-void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
-                     const at::Tensor& nbr, int64_t centre) {
+namespace {
+// What the forward and the weight gradient both take: features [N_in, C] and a map, with a
+// second [rows, C'] tensor (the weight or grad_out) of the same dtype and device.
+void check_features_map_and(const at::Tensor& x, const at::Tensor& other, const char* other_name,
+                            const at::Tensor& nbr, int64_t centre) {
   SGN_CHECK_DIM(x, 2, "features");
-  SGN_CHECK_DIM(weight, 3, "weight");
   check_map(nbr);
   SGN_CHECK_CONTIG(x, "features");
-  SGN_CHECK_CONTIG(weight, "weight");
-  SGN_CHECK_SAME_DEVICE(x, weight, "features", "weight");
+  SGN_CHECK_CONTIG(other, other_name);
+  SGN_CHECK_SAME_DEVICE(x, other, "features", other_name);
   SGN_CHECK_SAME_DEVICE(x, nbr, "features", "nbr");
-  TORCH_CHECK(x.scalar_type() == weight.scalar_type(), "sgn: features (", x.scalar_type(), ") and weight (",
-              weight.scalar_type(), ") must have the same dtype");
+  TORCH_CHECK(x.scalar_type() == other.scalar_type(), "sgn: features (", x.scalar_type(), ") and ", other_name,
+              " (", other.scalar_type(), ") must have the same dtype");
+  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
+  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
+}
+}  // namespace
+
+void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
+                     const at::Tensor& nbr, int64_t centre) {
+  SGN_CHECK_DIM(weight, 3, "weight");
+  check_features_map_and(x, weight, "weight", nbr, centre);
   TORCH_CHECK(weight.size(0) == nbr.size(1), "sgn: weight has ", weight.size(0), " offsets, nbr has ", nbr.size(1));
   TORCH_CHECK(x.size(1) == weight.size(1), "sgn: features have ", x.size(1), " channels, weight expects ",
               weight.size(1));
-  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
-  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
   if (bias.has_value() && bias->defined()) {
     const int64_t cout = weight.size(2);
     TORCH_CHECK(bias->dim() == 1 && bias->size(0) == cout, "sgn: bias must be [", cout, "], got ", bias->sizes());
@@ -48,18 +57,9 @@ void check_conv_args(const at::Tensor& x, const at::Tensor& weight, const c10::o
 
 void check_weight_grad_args(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
                             int64_t centre) {
-  SGN_CHECK_DIM(x, 2, "features");
   SGN_CHECK_DIM(grad_out, 2, "grad_out");
-  check_map(nbr);
-  SGN_CHECK_CONTIG(x, "features");
-  SGN_CHECK_CONTIG(grad_out, "grad_out");
-  SGN_CHECK_SAME_DEVICE(x, grad_out, "features", "grad_out");
-  SGN_CHECK_SAME_DEVICE(x, nbr, "features", "nbr");
-  TORCH_CHECK(x.scalar_type() == grad_out.scalar_type(), "sgn: features (", x.scalar_type(), ") and grad_out (",
-              grad_out.scalar_type(), ") must have the same dtype");
+  check_features_map_and(x, grad_out, "grad_out", nbr, centre);
   TORCH_CHECK(grad_out.size(0) == nbr.size(0), "sgn: grad_out has ", grad_out.size(0), " rows, nbr ", nbr.size(0));
-  TORCH_CHECK(centre < nbr.size(1), "sgn: centre offset ", centre, " out of range");
-  TORCH_CHECK(centre < 0 || x.size(0) == nbr.size(0), "sgn: a centre offset needs N_in == N_out");
 }
 
 namespace {
@@ -455,12 +455,12 @@ template <typename scalar_t>
 void weight_grad_rules_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr, scalar_t* gw, int64_t n_out,
                              int64_t K, int64_t cin, int64_t cout) {
   using acc_t = at::opmath_type<scalar_t>;
-  const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk, wsize = K * cin * cout;
+  const int64_t n_chunks = (n_out + kDeviceGradChunk - 1) / kDeviceGradChunk, wsize = K * cin * cout;
   std::vector<acc_t> partial(n_chunks * wsize);
   at::parallel_for(0, n_chunks * wsize, 64, [&](int64_t a, int64_t b) {
     for (int64_t e = a; e < b; ++e) {
       const int64_t ch = e / wsize, q = e % wsize, k = q / (cin * cout), ci = (q / cout) % cin, c = q % cout;
-      const int64_t r0 = ch * kGradChunk, r1 = std::min(n_out, r0 + kGradChunk);
+      const int64_t r0 = ch * kDeviceGradChunk, r1 = std::min(n_out, r0 + kDeviceGradChunk);
       partial[e] = wgrad_partial<scalar_t, acc_t>(x, g, nbr, r0, r1, k, ci, c, K, cin, cout);
     }
   });

@@ -3,7 +3,7 @@
 // float atomics anywhere, and the input gradient is the forward over the transposed map.
 //   fused path (Cin, Cout <= 32, the SVPN's 16 channels): one thread per output element
 //     (conv_rules.h: fused_output); the weight gradient as partials per fixed chunk of
-//     kGradChunk rows (wgrad_partial), summed in chunk order.
+//     kDeviceGradChunk rows (wgrad_partial), summed in chunk order.
 //   GEMM path (wide channels): im2col_gemm.h on cuBLAS, with a gather kernel.
 // Accumulation is in float32 for half / bfloat16 / float (float64 for double).
 #include <ATen/OpMathType.h>
@@ -37,7 +37,7 @@ __global__ void fused_wgrad_partial_kernel(const scalar_t* x, const scalar_t* g,
   SGN_CUDA_LOOP(e, n_chunks * wsize) {
     const int64_t ch = e / wsize, q = e % wsize;
     const int64_t k = q / (cin * cout), ci = (q / cout) % cin, c = q % cout;
-    const int64_t r0 = ch * kGradChunk, r1 = r0 + kGradChunk < n_out ? r0 + kGradChunk : n_out;
+    const int64_t r0 = ch * kDeviceGradChunk, r1 = r0 + kDeviceGradChunk < n_out ? r0 + kDeviceGradChunk : n_out;
     partial[e] = wgrad_partial<scalar_t, acc_t>(x, g, nbr, r0, r1, k, ci, c, K, cin, cout);
   }
 }
@@ -104,7 +104,7 @@ at::Tensor conv_weight_grad_cuda(const at::Tensor& x, const at::Tensor& grad_out
     });
   auto gw = at::zeros({K, cin, cout}, x.options());
   if (n_out == 0) return gw;
-  const int64_t n_chunks = (n_out + kGradChunk - 1) / kGradChunk, wsize = K * cin * cout;
+  const int64_t n_chunks = (n_out + kDeviceGradChunk - 1) / kDeviceGradChunk, wsize = K * cin * cout;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, x.scalar_type(), "sgn_conv_weight_grad_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     auto partial = at::empty({n_chunks * wsize}, x.options().dtype(c10::CppTypeToScalarType<acc_t>::value));

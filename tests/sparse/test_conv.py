@@ -127,9 +127,11 @@ def test_conv_gradients_match_dense_conv3d(backend):
 
 
 @pytest.mark.parametrize("subm", [True, False])
-def test_conv_gradcheck_float64(backend, subm):
-    dense, mask, x = random_sparse(2, (5, 4, 5), 3, 0.4, seed=5)
-    conv = (sp.SubMConv3d(3, 2, (3, 1, 3)) if subm else sp.SparseConv3d(3, 2, 3, stride=2, padding=1)).double()
+@pytest.mark.parametrize("cin,cout", [(3, 2), (40, 34)], ids=["fused", "gemm"])
+def test_conv_gradcheck_float64(backend, subm, cin, cout):
+    dense, mask, x = random_sparse(2, (5, 4, 5), cin, 0.4, seed=5)
+    conv = (sp.SubMConv3d(cin, cout, (3, 1, 3)) if subm else
+            sp.SparseConv3d(cin, cout, 3, stride=2, padding=1)).double()
     feats = x.features.clone().requires_grad_(True)
     w = conv.weight.detach().clone().requires_grad_(True)
     b = conv.bias.detach().clone().requires_grad_(True)

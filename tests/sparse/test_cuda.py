@@ -1,6 +1,7 @@
 """The CUDA kernels against the CPU ones: maps equal exactly, convs and scatters within float
-tolerance (gradients too), gradcheck in float64 on the GPU, bit-identical repeated runs in
-deterministic mode, half / bfloat16 close to float32. Skipped without a CUDA device."""
+tolerance (gradients too), bit-identical repeated runs in deterministic mode, half / bfloat16
+close to float32. Skipped without a CUDA device. (The conv gradcheck in float64 on CUDA, on
+both paths, is test_conv.py's, through the backend fixture's cuda cases.)"""
 
 import os
 
@@ -112,25 +113,6 @@ def test_cuda_conv_and_gradients_match_cpu(cin, cout, kernel, algo):
     gx = torch.ops.sgn.conv_forward(g.to(**d), wt.to(**d), None, nbr.to(**d), K // 2, algo, True)
     torch.testing.assert_close(gx.cpu(), torch.ops.sgn.conv_forward(g, wt, None, nbr, K // 2, 0, True),
                                rtol=1e-4, atol=1e-4)
-
-
-@pytest.mark.parametrize("subm", [True, False])
-@pytest.mark.parametrize("channels", [3, 40])
-def test_cuda_conv_gradcheck_float64(subm, channels):
-    dense, mask, x = random_sparse(2, (5, 4, 5), channels, 0.4, seed=5)
-    x = sp.SparseTensor(x.features.to(CUDA), x.coords.to(CUDA), x.spatial_shape, 2)
-    conv = (sp.SubMConv3d(channels, 34, (3, 1, 3)) if subm else
-            sp.SparseConv3d(channels, 34, 3, stride=2, padding=1)).double().to(CUDA)
-    feats = x.features.clone().requires_grad_(True)
-    w = conv.weight.detach().clone().requires_grad_(True)
-    b = conv.bias.detach().clone().requires_grad_(True)
-
-    def f(feats, w, b):
-        return sp.functional.sparse_conv(x.replace_features(feats), w, b, conv.kernel_size,
-                                         getattr(conv, "stride", 1), getattr(conv, "padding", 0),
-                                         conv.dilation, subm=subm).features
-
-    assert torch.autograd.gradcheck(f, (feats, w, b))
 
 
 @pytest.mark.parametrize("op", ["sum", "mean", "max"])
