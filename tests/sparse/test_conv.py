@@ -127,8 +127,10 @@ def test_conv_gradients_match_dense_conv3d(backend):
 
 
 @pytest.mark.parametrize("subm", [True, False])
-@pytest.mark.parametrize("cin,cout", [(3, 2), (40, 34)], ids=["fused", "gemm"])
+@pytest.mark.parametrize("cin,cout", [(3, 2), (33, 3)], ids=["fused", "gemm"])
 def test_conv_gradcheck_float64(backend, subm, cin, cout):
+    """Both conv paths (fused: <= 32 channels; gather + GEMM: wider); the wide case in
+    gradcheck's fast mode (random projections), its full Jacobian has thousands of columns."""
     dense, mask, x = random_sparse(2, (5, 4, 5), cin, 0.4, seed=5)
     conv = (sp.SubMConv3d(cin, cout, (3, 1, 3)) if subm else
             sp.SparseConv3d(cin, cout, 3, stride=2, padding=1)).double()
@@ -141,7 +143,7 @@ def test_conv_gradcheck_float64(backend, subm, cin, cout):
                                          getattr(conv, "stride", 1), getattr(conv, "padding", 0),
                                          conv.dilation, subm=subm).features
 
-    assert torch.autograd.gradcheck(f, (feats, w, b))
+    assert torch.autograd.gradcheck(f, (feats, w, b), fast_mode=cin > 32)
 
 
 @pytest.mark.parametrize("algo", [1, 2])
