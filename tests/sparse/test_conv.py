@@ -79,7 +79,7 @@ def test_strided_conv_matches_dense_conv3d(backend, case):
     ref = F.conv3d(dense, dense_weight(conv), conv.bias, stride=s, padding=p, dilation=d)
     assert y.spatial_shape == tuple(ref.shape[2:])
     expect = active_output_mask(mask, k, s, p, d)
-    assert torch.equal(y.dense().abs().sum(1) >= 0, torch.ones_like(expect))  # shape check
+    assert y.dense().shape[2:] == expect.shape[1:] == ref.shape[2:]
     got = torch.zeros_like(expect)
     c = y.coords.long()
     got[c[:, 0], c[:, 1], c[:, 2], c[:, 3]] = True

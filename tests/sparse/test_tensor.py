@@ -69,12 +69,25 @@ def test_fake_tensor_kernels_give_output_shapes():
         assert inv.shape == (10,) and u.shape[1] == 4
 
 
-def test_bfloat16_conv_close_to_float32(backend):
-    dense, mask, x = random_sparse(2, (8, 8, 6), 16, 0.3, seed=3, dtype=torch.float32)
-    conv = sp.SubMConv3d(16, 16, 3)
-    ref = conv(x).features
-    out = conv.to(torch.bfloat16)(x.replace_features(x.features.bfloat16())).features
-    torch.testing.assert_close(out.float(), ref, rtol=0.05, atol=0.05)
+@pytest.mark.parametrize("cin,cout", [(16, 16), (40, 48)], ids=["fused", "gemm"])
+def test_bfloat16_conv_and_gradients_close_to_float32(backend, cin, cout):
+    dense, mask, x = random_sparse(2, (8, 8, 6), cin, 0.3, seed=3, dtype=torch.float32)
+    conv = sp.SubMConv3d(cin, cout, 3)
+    feats = x.features.clone().requires_grad_(True)
+    ref = conv(x.replace_features(feats)).features
+    g = torch.randn_like(ref)
+    (ref * g).sum().backward()
+    ref_gx, ref_gw = feats.grad.clone(), conv.weight.grad.clone()
+    conv16 = sp.SubMConv3d(cin, cout, 3).to(torch.bfloat16)
+    conv16.load_state_dict(conv.state_dict())
+    f16 = x.features.bfloat16().requires_grad_(True)
+    out = conv16(x.replace_features(f16)).features
+    assert out.dtype == torch.bfloat16
+    (out * g.bfloat16()).sum().backward()
+    scale = lambda t: 0.03 * float(t.detach().abs().max())  # noqa: E731  (bf16 keeps 8 bits of mantissa)
+    torch.testing.assert_close(out.float(), ref, rtol=0.05, atol=scale(ref))
+    torch.testing.assert_close(f16.grad.float(), ref_gx, rtol=0.05, atol=scale(ref_gx))
+    torch.testing.assert_close(conv16.weight.grad.float(), ref_gw, rtol=0.05, atol=scale(ref_gw))
 
 
 def test_indice_key_names_one_map_kind_and_geometry_per_site_set():
