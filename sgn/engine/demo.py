@@ -63,7 +63,10 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     t0 = time.time()
     from sgn.configs import resolve_config
 
-    config_path = resolve_config(config or DEFAULT_CONFIG)
+    try:
+        config_path = resolve_config(config or DEFAULT_CONFIG)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"demo {exc}") from None
     out = Path(out)
     preset, train_frames, val_frames, default_epochs = BUDGETS["quick" if quick else "default"]
     data_root = out / "data"
