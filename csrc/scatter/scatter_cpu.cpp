@@ -50,13 +50,19 @@ Groups group_rows(const int64_t* index, int64_t n, int64_t m) {
 
 // Reduces every slot with one reducer per channel; write(m, j, reducer) stores the result.
 template <template <typename, typename> class Reducer, typename scalar_t, typename Write>
-void reduce_groups(const Groups& g, const scalar_t* src, int64_t n, int64_t c, int64_t dim_size, const Write& write) {
+void reduce_groups(const Groups& g, const scalar_t* src, int64_t c, int64_t dim_size, const Write& write) {
   using R = Reducer<scalar_t, at::opmath_type<scalar_t>>;
   at::parallel_for(0, dim_size, 256, [&](int64_t a, int64_t b) {
     std::vector<R> red(c);
     for (int64_t m = a; m < b; ++m) {
-      for (auto& r : red) r.init(n);
-      for (int64_t p = g.ptr[m]; p < g.ptr[m + 1]; ++p) {
+      const int64_t p0 = g.ptr[m], p1 = g.ptr[m + 1];
+      if (p0 == p1) {
+        for (auto& r : red) r.init();
+      } else {
+        const scalar_t* s = src + g.rows[p0] * c;
+        for (int64_t j = 0; j < c; ++j) red[j].first(s[j], g.rows[p0]);
+      }
+      for (int64_t p = p0 + 1; p < p1; ++p) {
         const int64_t row = g.rows[p];
         const scalar_t* s = src + row * c;
         for (int64_t j = 0; j < c; ++j) red[j].add(s[j], row);
@@ -88,7 +94,7 @@ at::Tensor scatter_sum_cpu(const at::Tensor& src, const at::Tensor& index, int64
   Groups g = group_rows(index.data_ptr<int64_t>(), n, dim_size);
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_sum", [&] {
     scalar_t* o = out.data_ptr<scalar_t>();
-    reduce_groups<SumReducer>(g, src.data_ptr<scalar_t>(), n, c, dim_size,
+    reduce_groups<SumReducer>(g, src.data_ptr<scalar_t>(), c, dim_size,
                               [&](int64_t m, int64_t j, const auto& r) { o[m * c + j] = r.value(); });
   });
   return out;
@@ -105,9 +111,9 @@ std::tuple<at::Tensor, at::Tensor> scatter_max_cpu(const at::Tensor& src, const 
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "sgn_scatter_max", [&] {
     scalar_t* o = out.data_ptr<scalar_t>();
     int64_t* ap = arg.data_ptr<int64_t>();
-    reduce_groups<MaxReducer>(g, src.data_ptr<scalar_t>(), n, c, dim_size, [&](int64_t m, int64_t j, const auto& r) {
+    reduce_groups<MaxReducer>(g, src.data_ptr<scalar_t>(), c, dim_size, [&](int64_t m, int64_t j, const auto& r) {
       o[m * c + j] = r.value();
-      ap[m * c + j] = r.arg;
+      ap[m * c + j] = r.argmax(n);
     });
   });
   return {out, arg};

@@ -22,11 +22,11 @@ __global__ void count_kernel(const int64_t* index, unsigned long long* out, int6
 }
 
 template <template <typename, typename> class Reducer, typename scalar_t, typename Write>
-__global__ void reduce_kernel(const int64_t* ptr, const int64_t* rows, const scalar_t* src, int64_t n, int64_t c,
+__global__ void reduce_kernel(const int64_t* ptr, const int64_t* rows, const scalar_t* src, int64_t c,
                               int64_t dim_size, Write write) {
   SGN_CUDA_LOOP(e, dim_size * c) {
     Reducer<scalar_t, at::opmath_type<scalar_t>> r;
-    reduce_slot(r, ptr, rows, src, n, c, e / c, e % c);
+    reduce_slot(r, ptr, rows, src, c, e / c, e % c);
     write(e, r);
   }
 }
@@ -55,8 +55,9 @@ template <typename scalar_t>
 struct MaxOut {
   scalar_t* out;
   int64_t* arg;
+  int64_t n;  // the argmax of an empty slot
   template <typename R>
-  __device__ void operator()(int64_t e, const R& r) const { out[e] = r.value(); arg[e] = r.arg; }
+  __device__ void operator()(int64_t e, const R& r) const { out[e] = r.value(); arg[e] = r.argmax(n); }
 };
 
 }  // namespace
@@ -79,7 +80,7 @@ at::Tensor scatter_sum_cuda(const at::Tensor& src, const at::Tensor& index, int6
   const Groups g = group_rows(index, dim_size);
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, src.scalar_type(), "sgn_scatter_sum_cuda", [&] {
     SGN_LAUNCH((reduce_kernel<SumReducer, scalar_t, SumOut<scalar_t>>), dim_size * c, g.ptr.data_ptr<int64_t>(),
-               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), n, c, dim_size,
+               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), c, dim_size,
                SumOut<scalar_t>{out.data_ptr<scalar_t>()});
   });
   return out;
@@ -96,8 +97,8 @@ std::tuple<at::Tensor, at::Tensor> scatter_max_cuda(const at::Tensor& src, const
   const Groups g = group_rows(index, dim_size);
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, src.scalar_type(), "sgn_scatter_max_cuda", [&] {
     SGN_LAUNCH((reduce_kernel<MaxReducer, scalar_t, MaxOut<scalar_t>>), dim_size * c, g.ptr.data_ptr<int64_t>(),
-               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), n, c, dim_size,
-               MaxOut<scalar_t>{out.data_ptr<scalar_t>(), arg.data_ptr<int64_t>()});
+               g.rows.data_ptr<int64_t>(), src.data_ptr<scalar_t>(), c, dim_size,
+               MaxOut<scalar_t>{out.data_ptr<scalar_t>(), arg.data_ptr<int64_t>(), n});
   });
   return {out, arg};
 }
