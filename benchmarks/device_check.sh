@@ -41,8 +41,8 @@ print("sgn._C with CUDA kernels for every op:", info)
 PYEOF
 
 step "CUDA tests"
-timeout 240 "$PY" -m pytest -q -rs -k cuda tests/sparse tests/models/test_cuda.py tests/engine/test_cuda.py \
-  2>&1 | tee "$OUT/cuda_tests.log"
+timeout 240 "$PY" -m pytest -q -rs -k cuda tests/sparse tests/models/test_cuda.py tests/models/test_autocast.py \
+  tests/engine/test_cuda.py 2>&1 | tee "$OUT/cuda_tests.log"
 [ "${PIPESTATUS[0]}" -eq 0 ] || { status=1; echo "device_check: CUDA tests FAILED"; }
 
 step "sparse benchmark (CUDA)"
