@@ -25,8 +25,6 @@ model:
   sgb_scales: [2, 4, 6, 8]
   seed_threshold: 0.0      # logit > 0  <=>  sigmoid > 0.5
   min_seeds: 2
-  class_weights: [0.446, 0.603, 0.852, 0.856, 0.747, 0.734, 0.801, 0.796, 0.818, 0.557,
-                  0.653, 0.568, 0.683, 0.560, 0.603, 0.530, 0.688, 0.574, 0.716, 0.786]
 train:
   epochs: 48
   batch_size: 1

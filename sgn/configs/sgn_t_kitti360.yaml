@@ -25,8 +25,6 @@ model:
   sgb_scales: [2, 4, 6, 8]
   seed_threshold: 0.0      # logit > 0  <=>  sigmoid > 0.5
   min_seeds: 2
-  class_weights: [0.464, 0.595, 0.865, 0.871, 0.717, 0.657, 0.852, 0.541, 0.602, 0.567,
-                  0.607, 0.540, 0.636, 0.513, 0.564, 0.701, 0.774, 0.580, 0.690]
 train:
   epochs: 48
   batch_size: 1

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 from typing import Any, Mapping, Sequence
 
 import torch
 import torch.nn as nn
 
+from sgn.data.classes import get_class_table
 from sgn.models.heads import GeometryHead, OutputHead, SparseSemanticHead, mlp_prior
 from sgn.models.image_encoder import ImageEncoder
 from sgn.models.losses import sgn_losses
@@ -17,13 +19,10 @@ from sgn.models.sgm import SGB, DenseSGB
 from sgn.models.svpn import SVPN
 from sgn.models.view_transform import FLoSP
 
-# SPEC §1.3 / §1.4, verbatim from the reference
-CLASS_WEIGHTS = {
-    "semantickitti": [0.446, 0.603, 0.852, 0.856, 0.747, 0.734, 0.801, 0.796, 0.818, 0.557,
-                      0.653, 0.568, 0.683, 0.560, 0.603, 0.530, 0.688, 0.574, 0.716, 0.786],
-    "kitti360": [0.464, 0.595, 0.865, 0.871, 0.717, 0.657, 0.852, 0.541, 0.602, 0.567,
-                 0.607, 0.540, 0.636, 0.513, 0.564, 0.701, 0.774, 0.580, 0.690],
-}
+log = logging.getLogger(__name__)
+
+# SPEC §1.3 / §1.4: the CE weights of each dataset; their one source is the class table
+CLASS_WEIGHTS = {name: list(get_class_table(name).weights) for name in ("semantickitti", "kitti360")}
 
 
 def _update_checked(defaults: dict, given: Mapping[str, Any] | None, where: str) -> None:
@@ -228,10 +227,24 @@ def build_model(cfg: Mapping[str, Any] | str | os.PathLike, **overrides: Any) ->
             else:
                 raise ValueError(f"config sets no {key} (neither model.{key} nor data.{key})")
     if m.get("class_weights") is None:
-        m["class_weights"] = CLASS_WEIGHTS.get(data.get("dataset", "semantickitti"))
-        if m["class_weights"] is not None and len(m["class_weights"]) != int(m["num_classes"]):
-            m["class_weights"] = None
+        m["class_weights"] = default_class_weights(data.get("dataset", "semantickitti"), int(m["num_classes"]))
     return SGN(**m)
+
+
+def default_class_weights(dataset: str, num_classes: int) -> list[float] | None:
+    """The dataset's CE weights from its class table (``synthetic`` and the other aliases
+    included); None (uniform weights, with a warning) for a dataset without a table or a class
+    count other than its table's."""
+    try:
+        table = get_class_table(dataset)
+    except ValueError:
+        log.warning("dataset %r has no class table: uniform class weights (set model.class_weights)", dataset)
+        return None
+    if len(table.weights) != num_classes:
+        log.warning("dataset %r has %d classes but num_classes is %d: uniform class weights "
+                    "(set model.class_weights)", dataset, len(table.weights), num_classes)
+        return None
+    return list(table.weights)
 
 
 def count_parameters(model: nn.Module) -> dict[str, int]:

@@ -220,3 +220,43 @@ def test_dense_sgm_baseline_runs_and_trains(tiny_cfg):
     assert all(torch.isfinite(v) for v in losses.values())
     sum(losses.values()).backward()
     assert model.sgb.fc_out.weight.grad is not None
+
+
+@pytest.mark.parametrize("dataset,table", [("semantickitti", "semantickitti"), ("semantic_kitti", "semantickitti"),
+                                           ("synthetic", "semantickitti"), ("kitti360", "kitti360"),
+                                           ("kitti-360", "kitti360"), ("sscbench-kitti360", "kitti360"),
+                                           ("sscbench_kitti360", "kitti360")])
+def test_class_weights_come_from_the_class_table_for_every_dataset_name(tiny_cfg, dataset, table):
+    from sgn.data.classes import get_class_table
+
+    cfg = copy.deepcopy(tiny_cfg)
+    cfg["data"]["dataset"] = dataset
+    want = get_class_table(table).weights
+    cfg["data"]["num_classes"] = len(want)
+    model = build_model(cfg)
+    assert model.class_weights.tolist() == pytest.approx(list(want))
+
+
+def test_released_configs_take_their_class_weights_from_the_table():
+    import glob
+    import os
+
+    from conftest import ROOT
+    from sgn.data.classes import get_class_table
+    from sgn.models import load_config
+    from sgn.models.sgn import default_class_weights
+
+    for path in glob.glob(os.path.join(ROOT, "configs", "*.yaml")):
+        cfg = load_config(path)
+        assert "class_weights" not in cfg["model"], f"{path}: the class table is the one source"
+        data = cfg["data"]
+        assert default_class_weights(data["dataset"], data["num_classes"]) == list(get_class_table(data["dataset"]).weights)
+
+
+def test_unknown_dataset_or_class_count_warns_and_uses_uniform_weights(caplog):
+    from sgn.models.sgn import default_class_weights
+
+    with caplog.at_level("WARNING"):
+        assert default_class_weights("nyuv2", 12) is None
+        assert default_class_weights("semantickitti", 12) is None
+    assert "no class table" in caplog.text and "has 20 classes but num_classes is 12" in caplog.text
