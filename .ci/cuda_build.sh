@@ -4,8 +4,10 @@
 # (build/cuda-tree), so the CPU build is left alone. Fails when a .cu file does not compile,
 # when the module does not load, or when any op lacks a CUDA kernel; then runs the CPU test
 # suite against that CUDA-enabled build.
-#   SGN_CUDA_TORCH   the torch to build against (default torch==2.14.1, a CUDA 13.0 build)
-#   CUDA_HOME        the CUDA toolkit (default: where `nvcc` says it lives)
+#   SGN_CUDA_TORCH        the torch to build against (default torch==2.14.1, a CUDA 13.0 build)
+#   CUDA_HOME             the CUDA toolkit (default: where `nvcc` says it lives)
+#   TORCH_CUDA_ARCH_LIST  default here 9.0 (the H100 of the GPU check): one architecture keeps
+#                         CI's build at about 4 minutes; a user's build defaults to 8.0;8.6;9.0
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -19,7 +21,8 @@ if [ -z "${CUDA_HOME:-}" ]; then
   CUDA_HOME=$(cd "$top" && pwd)
 fi
 export CUDA_HOME
-echo "cuda_build: CUDA_HOME=$CUDA_HOME ($(nvcc --version | tail -1))"
+export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0}
+echo "cuda_build: CUDA_HOME=$CUDA_HOME ($(nvcc --version | tail -1)), archs $TORCH_CUDA_ARCH_LIST"
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip setuptools wheel 2>&1 | grep -v "WARNING: Location" || true
