@@ -18,6 +18,12 @@ inline int64_t im2col_chunk_rows(int64_t n_out, int64_t K, int64_t cin, int64_t 
   return std::min(rows, n_out);
 }
 
+// Calls step(r0, rows) for the fixed chunks of n_out rows.
+template <typename Step>
+void for_each_chunk(int64_t n_out, int64_t rows, const Step& step) {
+  for (int64_t r0 = 0; r0 < n_out; r0 += rows) step(r0, std::min(rows, n_out - r0));
+}
+
 // out [N_out, Cout] = bias + sum_k x[nbr[:, k]] @ weight[k]; weight [K, Cin, Cout].
 // centre == 0 with K == 1 (a 1x1x1 submanifold conv) is a plain GEMM on x.
 template <typename Gather>
@@ -27,25 +33,23 @@ at::Tensor im2col_forward(const at::Tensor& x, const at::Tensor& weight, const a
   auto out = at::empty({n_out, cout}, x.options());
   if (n_out == 0) return out;
   const auto w2 = weight.view({K * cin, cout});
-  if (K == 1 && centre == 0) {
+  auto gemm_into = [&](at::Tensor o, const at::Tensor& a) {  // o = bias + a @ w2
     if (bias.defined())
-      at::addmm_out(out, bias, x, w2);
+      at::addmm_out(o, bias, a, w2);
     else
-      at::mm_out(out, x, w2);
+      at::mm_out(o, a, w2);
+  };
+  if (K == 1 && centre == 0) {
+    gemm_into(out, x);
     return out;
   }
   const int64_t rows = im2col_chunk_rows(n_out, K, cin, x.element_size());
   auto col = at::empty({rows, K * cin}, x.options());
-  for (int64_t r0 = 0; r0 < n_out; r0 += rows) {
-    const int64_t nr = std::min(rows, n_out - r0);
+  for_each_chunk(n_out, rows, [&](int64_t r0, int64_t nr) {
     auto c = col.narrow(0, 0, nr);
     gather(c, r0, reverse);
-    auto o = out.narrow(0, r0, nr);
-    if (bias.defined())
-      at::addmm_out(o, bias, c, w2);
-    else
-      at::mm_out(o, c, w2);
-  }
+    gemm_into(out.narrow(0, r0, nr), c);
+  });
   return out;
 }
 
@@ -62,8 +66,7 @@ at::Tensor im2col_weight_grad(const at::Tensor& x, const at::Tensor& grad_out, i
   } else if (n_out > 0) {
     const int64_t rows = im2col_chunk_rows(n_out, K, cin, x.element_size());
     auto col = at::empty({rows, K * cin}, x.options());
-    for (int64_t r0 = 0; r0 < n_out; r0 += rows) {
-      const int64_t nr = std::min(rows, n_out - r0);
+    for_each_chunk(n_out, rows, [&](int64_t r0, int64_t nr) {
       auto c = col.narrow(0, 0, nr);
       gather(c, r0, false);
       auto g = grad_out.narrow(0, r0, nr);
@@ -71,7 +74,7 @@ at::Tensor im2col_weight_grad(const at::Tensor& x, const at::Tensor& grad_out, i
         acc.addmm_(c.t(), g);
       else
         acc.add_(at::mm(c.t(), g));
-    }
+    });
   }
   return acc.to(x.scalar_type()).view({K, cin, cout});
 }

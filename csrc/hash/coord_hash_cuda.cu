@@ -10,6 +10,7 @@ namespace sgn {
 
 namespace {
 
+// first_dup (the smallest repeated row) and slots (each row's slot) are optional.
 __global__ void insert_rows_kernel(int64_t* tk, int32_t* tv, uint64_t mask, const int64_t* keys, int64_t n,
                                    long long* first_dup, int64_t* slots) {
   SGN_CUDA_LOOP(i, n) {
@@ -17,7 +18,7 @@ __global__ void insert_rows_kernel(int64_t* tk, int32_t* tv, uint64_t mask, cons
     const int64_t s = probe_insert<CudaAtomics>(tk, mask, keys[i], &existed);
     if (!existed)
       tv[s] = (int32_t)i;
-    else
+    else if (first_dup)
       atomicMin(first_dup, (long long)i);
     if (slots) slots[i] = s;
   }
@@ -67,14 +68,19 @@ CudaTable cuda_table(int64_t n, int64_t capacity, const at::Device& device) {
   return CudaTable{at::full({cap}, kEmptyKey, opts.dtype(at::kLong)), at::full({cap}, -1, opts.dtype(at::kInt))};
 }
 
-int64_t cuda_insert_rows(CudaTable& t, const at::Tensor& keys, const at::Tensor& slots) {
+int64_t cuda_insert_rows(CudaTable& t, const at::Tensor& keys) {
   const int64_t n = keys.numel();
   auto dup = at::full({1}, INT64_MAX, keys.options());
   SGN_LAUNCH(insert_rows_kernel, n, t.keys.data_ptr<int64_t>(), t.vals.data_ptr<int32_t>(), t.mask(),
-             keys.data_ptr<int64_t>(), n, reinterpret_cast<long long*>(dup.data_ptr<int64_t>()),
-             slots.defined() ? slots.data_ptr<int64_t>() : nullptr);
+             keys.data_ptr<int64_t>(), n, reinterpret_cast<long long*>(dup.data_ptr<int64_t>()), nullptr);
   const int64_t d = dup.item<int64_t>();
   return d == INT64_MAX ? -1 : d;
+}
+
+void cuda_insert_rows_allow_repeats(CudaTable& t, const at::Tensor& keys, const at::Tensor& slots) {
+  const int64_t n = keys.numel();
+  SGN_LAUNCH(insert_rows_kernel, n, t.keys.data_ptr<int64_t>(), t.vals.data_ptr<int32_t>(), t.mask(),
+             keys.data_ptr<int64_t>(), n, nullptr, slots.data_ptr<int64_t>());
 }
 
 at::Tensor cuda_pack_coords(const at::Tensor& coords, const Grid& g) {
@@ -141,7 +147,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> unique_coords_cuda(const at::Tens
   auto keys = cuda_pack_coords(coords, g);
   CudaTable t = cuda_table(n, 0, coords.device());
   auto slots = at::empty({n}, long_opts);
-  cuda_insert_rows(t, keys, slots);  // repeated keys are the point here
+  cuda_insert_rows_allow_repeats(t, keys, slots);
   auto occupied = (t.keys != kEmptyKey).nonzero().squeeze(1);
   at::Tensor sorted_keys, order;
   std::tie(sorted_keys, order) = t.keys.index_select(0, occupied).sort();
