@@ -21,6 +21,8 @@ import logging
 import sys
 from typing import Sequence
 
+from sgn.errors import SGNUserError
+
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("sgn.engine.demo", "synthetic data -> train sgn_tiny -> evaluate -> predictions and renders"),
@@ -35,10 +37,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "depth": ("sgn.data.commands.depth", "stereo depth maps and pseudo-lidar point clouds"),
     "convert-checkpoint": ("sgn.models.convert", "convert a reference-implementation checkpoint"),
 }
-
-
-class SGNUserError(Exception):
-    """An error caused by the user's input; printed as one line, no traceback."""
 
 
 def version() -> str:

@@ -7,8 +7,9 @@ Modules:
   labels         learning map and the 1:2 downsampling rule
   projection     voxel centroids -> pixels, FOV masks, poses and temporal frames (SPEC §4)
   depth          depth -> pseudo-lidar (SPEC §6.1), OpenCV StereoSGBM depth
-  dataset        SSCDataset base, flip augmentation, ``build_dataset``, ``collate``
-  semantic_kitti, kitti360   the two layouts
+  dataset        SSCDataset base, flip augmentation, ``collate``
+  registry       dataset names -> classes (``@register_dataset``), ``build_dataset``
+  semantic_kitti, kitti360   the two layouts (each registers its class)
   synthetic      procedural driving scenes written in the SemanticKITTI layout
   commands/      ``sgn make-synthetic``, ``sgn prepare-labels``, ``sgn depth``
 
@@ -22,7 +23,9 @@ import importlib
 from typing import Any
 
 _LAZY = {
-    "build_dataset": "sgn.data.dataset",
+    "build_dataset": "sgn.data.registry",
+    "register_dataset": "sgn.data.registry",
+    "dataset_names": "sgn.data.registry",
     "collate": "sgn.data.dataset",
     "SSCDataset": "sgn.data.dataset",
     "SemanticKITTIDataset": "sgn.data.semantic_kitti",

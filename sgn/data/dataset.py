@@ -1,4 +1,4 @@
-"""The dataset base class, ``build_dataset`` and ``collate`` (docs/INTERFACES.md "Batches").
+"""The dataset base class and ``collate`` (docs/INTERFACES.md "Batches"; ``build_dataset`` is in ``sgn.data.registry``).
 
 A sample (``dataset[i]``) is a dict of tensors:
 
@@ -407,33 +407,3 @@ def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
             batch[key] = torch.stack([s[key] for s in samples])
     batch["meta"] = [s["meta"] for s in samples]
     return batch
-
-
-_CFG_KEYS = (
-    "frames", "grid_size", "voxel_size", "origin", "image_size", "num_classes", "depth_dir",
-    "lidar_dir", "labels_dir", "flip_prob", "full_projection", "crop_points", "with_labels",
-)
-
-
-def build_dataset(data_cfg: dict[str, Any], split: str) -> SSCDataset:
-    """Dataset from the ``data:`` section of a config (docs/INTERFACES.md).
-
-    ``dataset``: ``semantickitti`` (``synthetic`` is an alias: the synthetic data uses
-    its layout) or ``kitti360``. Optional ``splits: {train: [...], val: [...], test: [...]}``
-    overrides the official sequence lists.
-    """
-    from sgn.data.kitti360 import KITTI360Dataset
-    from sgn.data.semantic_kitti import SemanticKITTIDataset
-
-    if "dataset" not in data_cfg or "root" not in data_cfg:
-        raise ValueError("data config needs 'dataset' and 'root'")
-    name = str(data_cfg["dataset"]).lower()
-    classes = {"semantickitti": SemanticKITTIDataset, "semantic_kitti": SemanticKITTIDataset,
-               "synthetic": SemanticKITTIDataset, "kitti360": KITTI360Dataset}
-    if name not in classes:
-        raise ValueError(f"data.dataset = {name!r}; expected one of semantickitti, synthetic, kitti360")
-    kwargs = {k: data_cfg[k] for k in _CFG_KEYS if data_cfg.get(k) is not None}
-    splits = data_cfg.get("splits")
-    if splits and split in splits:
-        kwargs["sequences"] = [str(s) for s in splits[split]]
-    return classes[name](data_cfg["root"], split, **kwargs)

@@ -21,6 +21,7 @@ import numpy as np
 
 from sgn.data import io
 from sgn.data.dataset import SSCDataset
+from sgn.data.registry import register_dataset
 
 KITTI360_K = np.array(
     [[552.554261, 0.0, 682.049453], [0.0, 552.554261, 238.769549], [0.0, 0.0, 1.0]], dtype=np.float64
@@ -58,6 +59,7 @@ KITTI360_SPLITS: dict[str, tuple[str, ...]] = {
 }
 
 
+@register_dataset("kitti360")
 class KITTI360Dataset(SSCDataset):
     """SSCBench-KITTI-360 SSC samples (labels exist for all three splits)."""
 

@@ -20,6 +20,7 @@ from typing import Any
 from sgn.data import io
 from sgn.data.dataset import SSCDataset
 from sgn.data.projection import lidar_poses_from_camera
+from sgn.data.registry import register_dataset
 
 SEMANTIC_KITTI_SPLITS: dict[str, tuple[str, ...]] = {
     "train": ("00", "01", "02", "03", "04", "05", "06", "07", "09", "10"),
@@ -41,6 +42,7 @@ def semantic_kitti_base(root: str | Path) -> Path:
     return root / "dataset"
 
 
+@register_dataset("semantickitti", "semantic_kitti", "synthetic")
 class SemanticKITTIDataset(SSCDataset):
     """SemanticKITTI SSC samples; see :class:`sgn.data.dataset.SSCDataset` for the arguments."""
 

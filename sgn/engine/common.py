@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import yaml
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 
 REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
     "data": ("data.dataset", "data.root", "data.num_classes", "data.grid_size", "data.voxel_size"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 from sgn.configs import describe, packaged_config_path, packaged_config_text, packaged_configs
 
 

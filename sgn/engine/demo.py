@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 
 log = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 from sgn.engine.common import class_table, to_device
 from sgn.engine.distributed import DistInfo, ShardedSampler, all_reduce_metric
 from sgn.metrics import SSCMetric, format_table

@@ -143,7 +143,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def camera_from_args(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """``(P, Tr, description)`` of the user's camera from the command line."""
-    from sgn.cli import SGNUserError
+    from sgn.errors import SGNUserError
     from sgn.data.camera import KITTI_CAMERA_HEIGHT, mounting, read_extrinsics, read_intrinsics
     from sgn.data.depth import bf_from_calib
 
@@ -170,7 +170,7 @@ def camera_from_args(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, 
 def run_own_camera(args: argparse.Namespace) -> int:
     import json
 
-    from sgn.cli import SGNUserError
+    from sgn.errors import SGNUserError
     from sgn.data.image_folder import ImageFolderDataset
     from sgn.data.io import check_output_path, write_text_atomic
     from sgn.engine.common import load_config, prepare_config
@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     from sgn.engine.distributed import barrier, cleanup_distributed, init_distributed
     from sgn.engine.evaluate import load_trained_model
 
-    from sgn.cli import SGNUserError
+    from sgn.errors import SGNUserError
     from sgn.data.io import check_output_path
 
     if args.num_workers < 0:

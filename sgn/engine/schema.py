@@ -13,7 +13,7 @@ import difflib
 import math
 from typing import Any, Callable, Iterable, Mapping
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 
 Check = Callable[[Any], bool]
 

@@ -26,7 +26,7 @@ from typing import Any, Callable, Mapping
 import torch
 from torch.utils.data import DataLoader
 
-from sgn.cli import SGNUserError
+from sgn.errors import SGNUserError
 from sgn.engine import checkpoint as ckpt_io
 from sgn.engine.common import (check_checkpoint_fits, load_config, prepare_config, seed_everything,
                                to_device, worker_init_fn)

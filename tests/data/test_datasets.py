@@ -225,3 +225,20 @@ def test_root_may_point_at_the_dataset_folder_itself(synthetic_small):
     b = build_dataset(_cfg(root / "dataset", cfg), "val")
     assert a.samples == b.samples
     torch.testing.assert_close(a[0]["points"], b[0]["points"])
+
+
+def test_every_registered_dataset_name_has_a_class_table_and_weights():
+    from sgn.data import dataset_names
+    from sgn.data.classes import get_class_table
+    from sgn.models.sgn import default_class_weights
+
+    names = dataset_names()
+    assert {"semantickitti", "synthetic", "kitti360"} <= set(names)
+    for name in names:
+        table = get_class_table(name)
+        assert default_class_weights(name, table.num_classes) == list(table.weights), name
+
+
+def test_an_unknown_dataset_name_lists_the_registered_ones(tmp_path):
+    with pytest.raises(ValueError, match=r"data.dataset = 'kitty'; expected one of .*kitti360.*semantickitti"):
+        build_dataset({"dataset": "kitty", "root": str(tmp_path)}, "train")

@@ -332,7 +332,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sgn.cli import SGNUserError
+    from sgn.errors import SGNUserError
     from sgn.data.kitti360 import KITTI360_SPLITS
     from sgn.data.semantic_kitti import SEMANTIC_KITTI_SPLITS
 
