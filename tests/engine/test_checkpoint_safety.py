@@ -18,7 +18,7 @@ from sgn.engine.common import prepare_config
 from sgn.models import build_model
 from sgn.models.convert import to_reference
 
-from .conftest import TINY_CONFIG, tiny_config, write_config
+from tests.helpers import TINY_CONFIG, tiny_config, write_config
 
 
 class Payload:

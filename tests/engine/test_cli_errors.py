@@ -8,7 +8,7 @@ import torch
 from sgn.cli import main
 from sgn.engine.checkpoint import save_checkpoint
 
-from .conftest import tiny_config, write_config
+from tests.helpers import tiny_config, write_config
 
 
 def _error(capsys, argv):

@@ -11,7 +11,7 @@ import torch
 from sgn.engine.common import prepare_config
 from sgn.engine.train import train
 
-from .conftest import tiny_config
+from tests.helpers import tiny_config
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 

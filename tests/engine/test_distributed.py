@@ -17,7 +17,7 @@ from sgn.engine.evaluate import evaluate_model, load_trained_model
 from sgn.engine.train import forward_backward
 from sgn.models import build_model
 
-from .conftest import REPO, tiny_config, write_config
+from tests.helpers import REPO, tiny_config, write_config
 
 WORKER = Path(__file__).with_name("ddp_worker.py")
 

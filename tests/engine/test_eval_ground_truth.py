@@ -11,7 +11,7 @@ import pytest
 from sgn.cli import main
 from sgn.data import io as data_io
 
-from .conftest import tiny_config, write_config
+from tests.helpers import tiny_config, write_config
 
 GRID = (64, 64, 8)
 

@@ -20,7 +20,7 @@ from sgn.engine.checkpoint import save_checkpoint
 from sgn.engine.common import prepare_config
 from sgn.models import build_model
 
-from .conftest import tiny_config, write_config
+from tests.helpers import tiny_config, write_config
 
 
 def _setup(root, tmp, frames):

@@ -16,7 +16,7 @@ from sgn.engine.common import prepare_config
 from sgn.engine.train import train
 from sgn.models import build_model
 
-from .conftest import tiny_config, write_config
+from tests.helpers import tiny_config, write_config
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import torch
 from sgn.engine.common import prepare_config
 from sgn.engine.train import train
 
-from .conftest import tiny_config
+from tests.helpers import tiny_config
 
 
 def _losses(work_dir):
@@ -57,7 +57,7 @@ def test_overfitting_two_frames_reaches_completion_iou_08(synthetic_root, tmp_pa
 def test_sgn_train_command_with_overrides_and_resume(synthetic_root, tmp_path, capsys):
     from sgn.cli import main
 
-    from .conftest import write_config
+    from tests.helpers import write_config
 
     config = write_config(tiny_config(synthetic_root, epochs=2), tmp_path / "cfg.yaml")
     work = tmp_path / "work"
@@ -89,7 +89,7 @@ def test_two_threaded_runs_in_separate_processes_are_bit_identical(synthetic_roo
     import subprocess
     import sys
 
-    from .conftest import REPO, write_config
+    from tests.helpers import REPO, write_config
 
     config = write_config(tiny_config(synthetic_root, epochs=1, lr=5e-3), tmp_path / "cfg.yaml")
     env = dict(os.environ, OMP_NUM_THREADS="2", PYTHONPATH=str(REPO))
@@ -110,7 +110,7 @@ def test_a_run_killed_mid_epoch_with_workers_and_flips_resumes_exactly(synthetic
 
     from sgn.data import build_dataset
 
-    from .conftest import REPO
+    from tests.helpers import REPO
 
     cfg = tiny_config(synthetic_root, epochs=2, lr=5e-3, warmup_iters=3, num_workers=2, checkpoint_every=1)
     cfg["data"]["flip_prob"] = 0.5

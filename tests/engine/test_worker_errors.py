@@ -14,7 +14,7 @@ from sgn.engine.checkpoint import save_checkpoint
 from sgn.engine.common import prepare_config
 from sgn.models import build_model
 
-from .conftest import tiny_config, write_config
+from tests.helpers import tiny_config, write_config
 
 
 def _bad_image(base):

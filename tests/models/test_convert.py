@@ -7,7 +7,7 @@ import argparse
 import pytest
 import torch
 
-from conftest import TINY
+from tests.helpers import TINY_CONFIG
 from sgn.models import build_model
 from sgn.models.convert import add_arguments, convert_state_dict, infer_config, run, to_reference
 from sgn.sparse import SparseTensor, SubMConv3d
@@ -108,12 +108,12 @@ def test_cli_round_trips_every_tensor(tiny_cfg, tmp_path):
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     dst = tmp_path / "ours.pth"
-    assert run(parser.parse_args([str(src), str(dst), "--config", TINY])) == 0
+    assert run(parser.parse_args([str(src), str(dst), "--config", str(TINY_CONFIG)])) == 0
     out = torch.load(dst, weights_only=False)
     assert out["format"] == "sgn-checkpoint" and out["model"].keys() == state.keys()
     for k, v in state.items():
         assert torch.equal(out["model"][k], v), k
-    fresh = build_model(TINY)
+    fresh = build_model(TINY_CONFIG)
     fresh.load_state_dict(out["model"], strict=True)
 
 

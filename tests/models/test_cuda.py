@@ -8,7 +8,7 @@ import copy
 import pytest
 import torch
 
-from conftest import make_batch, slice_batch
+from tests.helpers import make_batch, slice_batch
 from sgn.models import build_model
 from sgn.sparse import ops
 

@@ -7,7 +7,7 @@ import copy
 import pytest
 import torch
 
-from conftest import TINY, make_batch, slice_batch
+from tests.helpers import TINY_CONFIG, make_batch, slice_batch
 from sgn.models import SGN, build_model, count_parameters
 
 LOSS_NAMES = {"loss_ssc", "loss_sem_scal", "loss_geo_scal", "loss_sem", "loss_occ", "loss_pts"}
@@ -26,7 +26,7 @@ def batch2(tiny_cfg) -> dict:
 
 def test_build_model_from_path_and_dict_agree(tiny_cfg):
     torch.manual_seed(0)
-    a = build_model(TINY)
+    a = build_model(TINY_CONFIG)
     torch.manual_seed(0)
     b = build_model(tiny_cfg)
     sa, sb = a.state_dict(), b.state_dict()
@@ -241,12 +241,12 @@ def test_released_configs_take_their_class_weights_from_the_table():
     import glob
     import os
 
-    from conftest import ROOT
+    from tests.helpers import REPO
     from sgn.data.classes import get_class_table
     from sgn.models import load_config
     from sgn.models.sgn import default_class_weights
 
-    for path in glob.glob(os.path.join(ROOT, "configs", "*.yaml")):
+    for path in glob.glob(os.path.join(REPO, "configs", "*.yaml")):
         cfg = load_config(path)
         assert "class_weights" not in cfg["model"], f"{path}: the class table is the one source"
         data = cfg["data"]

@@ -1,3 +1,5 @@
+"""The ``backend`` fixture: every sparse-op test on each backend and device."""
+
 import pytest
 import torch
 
@@ -24,16 +26,3 @@ def backend(request):
     finally:
         torch.set_default_device("cpu")
         sp.set_backend(prev)
-
-
-def generator(seed: int) -> torch.Generator:
-    """A seeded generator on the default device (CUDA inside a cuda backend test)."""
-    return torch.Generator(torch.get_default_device()).manual_seed(seed)
-
-
-def random_sparse(batch: int, shape, channels: int, density: float, seed: int, dtype=torch.float64):
-    """A random dense volume [B, C, X, Y, Z] with ``density`` active sites and its SparseTensor."""
-    g = generator(seed)
-    mask = torch.rand((batch,) + tuple(shape), generator=g) < density
-    dense = torch.randn((batch, channels) + tuple(shape), generator=g, dtype=dtype) * mask.unsqueeze(1)
-    return dense, mask, sp.SparseTensor.from_dense(dense, mask)

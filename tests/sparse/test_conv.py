@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 import sgn.sparse as sp
-from tests.sparse.conftest import random_sparse
+from tests.helpers import at_sites, random_sparse
 
 
 def dense_weight(conv):  # [out, kx, ky, kz, in] -> conv3d's [out, in, kx, ky, kz]
@@ -19,11 +19,6 @@ def active_output_mask(mask, kernel, stride, padding, dilation):
     ones = torch.ones((1, 1) + tuple(kernel), dtype=torch.float64)
     hit = F.conv3d(mask.unsqueeze(1).double(), ones, stride=stride, padding=padding, dilation=dilation)
     return hit[:, 0] > 0
-
-
-def at_sites(dense, coords):
-    c = coords.long()
-    return dense.permute(0, 2, 3, 4, 1)[c[:, 0], c[:, 1], c[:, 2], c[:, 3]]
 
 
 SUBM_CASES = [

@@ -10,7 +10,7 @@ import torch
 
 import sgn.sparse as sp
 from sgn.sparse import ops
-from tests.sparse.conftest import random_sparse
+from tests.helpers import random_sparse
 
 pytestmark = [
     pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device"),

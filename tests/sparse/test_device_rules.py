@@ -8,8 +8,8 @@ import torch.nn.functional as F
 
 import sgn.sparse as sp
 from sgn.sparse import ops, reference
-from tests.sparse.conftest import random_sparse
-from tests.sparse.test_conv import at_sites
+from tests.helpers import random_sparse
+from tests.helpers import at_sites
 
 cpp = pytest.importorskip("sgn._C")
 

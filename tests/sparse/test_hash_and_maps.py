@@ -7,7 +7,7 @@ import torch
 
 import sgn.sparse as sp
 from sgn.sparse import reference
-from tests.sparse.conftest import generator, random_sparse
+from tests.helpers import generator, random_sparse
 
 cpp = pytest.importorskip("sgn._C")
 

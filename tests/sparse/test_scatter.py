@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import sgn.sparse as sp
-from tests.sparse.conftest import generator
+from tests.helpers import generator
 
 SCATTER_TABLE = [
     # name, src rows, index, dim_size

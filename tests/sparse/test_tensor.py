@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import sgn.sparse as sp
-from tests.sparse.conftest import random_sparse
+from tests.helpers import random_sparse
 
 
 def test_dense_round_trip(backend):

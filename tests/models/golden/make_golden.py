@@ -18,13 +18,11 @@ import sys
 import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))  # tests/models: make_batch
-
-from conftest import make_batch  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(HERE))))  # the repository: tests.helpers
 
 from sgn.models import build_model, load_config  # noqa: E402
+from tests.helpers import REPO, make_batch  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(HERE)))
 CASES = {
     # name: (config, batch size, image size or None for the config's, points)
     "sgn_tiny": ("sgn_tiny", 2, None, 3000),
@@ -37,7 +35,7 @@ N_SAMPLES = 2048
 
 def setup(name: str):
     config, B, image_size, n_points = CASES[name]
-    cfg = load_config(os.path.join(ROOT, "configs", f"{config}.yaml"))
+    cfg = load_config(os.path.join(REPO, "configs", f"{config}.yaml"))
     if image_size is not None:
         cfg["data"]["image_size"] = list(image_size)
     torch.manual_seed(0)

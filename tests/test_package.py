@@ -13,8 +13,8 @@ import yaml
 import sgn
 from sgn.cli import main
 from sgn.configs import packaged_config_path, packaged_configs, resolve_config
+from tests.helpers import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 EXPECTED = ["sgn_l_kitti360", "sgn_l_semantickitti", "sgn_s_kitti360", "sgn_s_semantickitti", "sgn_t_kitti360",
             "sgn_t_semantickitti", "sgn_tiny"]
 

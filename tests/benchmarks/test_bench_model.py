@@ -5,11 +5,11 @@ from __future__ import annotations
 import importlib.util
 import os
 
-from conftest import ROOT
+from tests.helpers import REPO
 
 
 def load_bench():
-    spec = importlib.util.spec_from_file_location("bench_model", os.path.join(ROOT, "benchmarks", "bench_model.py"))
+    spec = importlib.util.spec_from_file_location("bench_model", os.path.join(REPO, "benchmarks", "bench_model.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

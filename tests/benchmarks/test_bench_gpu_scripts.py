@@ -10,11 +10,11 @@ import os
 import subprocess
 import sys
 
-from conftest import ROOT
+from tests.helpers import REPO
 
 
 def load(name: str):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
+    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "benchmarks", f"{name}.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -40,7 +40,7 @@ def test_device_summary_reads_the_check_results(tmp_path):
     (tmp_path / "train_cuda.json").write_text(json.dumps({"results": [
         {"model": "sgn_l_semantickitti", "batch": 1, "step_s": 0.3, "peak_mem_bytes": 3e9},
         {"model": "sgn_l_semantickitti", "batch": 4, "error": "out of memory"}]}))
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "device_summary.py"),
+    proc = subprocess.run([sys.executable, os.path.join(REPO, "benchmarks", "device_summary.py"),
                            str(tmp_path)], capture_output=True, text=True, check=True)
     lines = proc.stdout.splitlines()
     row = lambda start: next(ln for ln in lines if ln.startswith("| " + start))  # noqa: E731
@@ -54,5 +54,5 @@ def test_device_summary_reads_the_check_results(tmp_path):
 
 
 def test_device_check_script_parses():
-    subprocess.run(["bash", "-n", os.path.join(ROOT, "benchmarks", "device_check.sh")], check=True)
-    subprocess.run(["bash", "-n", os.path.join(ROOT, ".ci", "cuda_build.sh")], check=True)
+    subprocess.run(["bash", "-n", os.path.join(REPO, "benchmarks", "device_check.sh")], check=True)
+    subprocess.run(["bash", "-n", os.path.join(REPO, ".ci", "cuda_build.sh")], check=True)
