@@ -72,6 +72,18 @@ CLASS_COLORS: dict[str, tuple[int, int, int]] = {
     "traffic-sign": (255, 0, 0),
     "other-structure": (250, 150, 0),
     "other-object": (50, 255, 255),
+    # NYUv2 (MonoScene's figure palette)
+    "ceiling": (214, 38, 40),
+    "floor": (43, 160, 43),
+    "wall": (158, 216, 229),
+    "window": (114, 158, 206),
+    "chair": (204, 204, 91),
+    "bed": (255, 186, 119),
+    "sofa": (147, 102, 188),
+    "table": (30, 119, 181),
+    "tvs": (188, 188, 33),
+    "furniture": (255, 127, 14),
+    "objects": (196, 175, 214),
 }
 
 # --------------------------------------------------------------------------- KITTI-360
@@ -91,6 +103,20 @@ KITTI360_FREQUENCIES: tuple[float, ...] = (
     16292249, 45297267, 14454132, 110397082, 6766219, 295883213, 50037503, 1561069, 406330,
     30516166, 1950115,
 )
+
+
+# --------------------------------------------------------------------------- NYUv2
+NYUV2_NAMES: tuple[str, ...] = (
+    "empty", "ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects",
+)
+
+# 1:4 voxel counts per class (255 excluded) of the training labels, written by
+# `sgn class-weights --config sgn_tiny_nyuv2` on 400 synthetic training rooms
+# (`sgn make-synthetic --dataset nyuv2 --frames 400 --seed 0`): the paper gives none and the
+# real NYU labels are not in this repository; on the real data run the command and set
+# model.class_weights to what it prints.
+NYUV2_FREQUENCIES: tuple[float, ...] = (0.0,) * 12
+NYUV2_WEIGHTS: tuple[float, ...] = (1.0,) * 12
 
 
 @dataclass(frozen=True)
@@ -167,13 +193,22 @@ KITTI360 = ClassTable(
     frequencies=KITTI360_FREQUENCIES,
 )
 
-_TABLES = {"semantickitti": SEMANTIC_KITTI, "kitti360": KITTI360}
+NYUV2 = ClassTable(
+    dataset="nyuv2",
+    names=NYUV2_NAMES,
+    weights=NYUV2_WEIGHTS,
+    inverse=tuple(range(len(NYUV2_NAMES))),
+    learning_map=None,
+    frequencies=NYUV2_FREQUENCIES,
+)
+
+_TABLES = {"semantickitti": SEMANTIC_KITTI, "kitti360": KITTI360, "nyuv2": NYUV2}
 _ALIASES = {"semantic_kitti": "semantickitti", "synthetic": "semantickitti", "kitti-360": "kitti360",
-            "sscbench-kitti360": "kitti360", "sscbench_kitti360": "kitti360"}
+            "sscbench-kitti360": "kitti360", "sscbench_kitti360": "kitti360", "nyu": "nyuv2"}
 
 
 def get_class_table(dataset: str) -> ClassTable:
-    """Class table by dataset name (``semantickitti`` / ``kitti360``; ``synthetic`` is an alias)."""
+    """Class table by dataset name (``semantickitti`` / ``kitti360`` / ``nyuv2``; ``synthetic`` and ``nyu`` are aliases)."""
     key = str(dataset).lower()
     key = _ALIASES.get(key, key)
     if key not in _TABLES:

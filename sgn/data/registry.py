@@ -15,7 +15,7 @@ from typing import Any, Callable, TypeVar
 T = TypeVar("T")
 
 # the modules whose classes register themselves; imported by ``build_dataset``
-BUILTIN_DATASET_MODULES = ("sgn.data.semantic_kitti", "sgn.data.kitti360")
+BUILTIN_DATASET_MODULES = ("sgn.data.semantic_kitti", "sgn.data.kitti360", "sgn.data.nyuv2")
 
 _DATASETS: dict[str, type] = {}
 

@@ -116,12 +116,14 @@ class UNet2D(nn.Module):
     ``f`` = number of height slices of the 1:1 grid (32); widths f, 1.5f, 2f, 2.5f; outputs
     f/8, f/4, f/2 slices at 1:8, 1:4, 1:2. Sequential indices follow the reference's
     ``Encoder_block*`` (conv at 0, 2 in block 1; max-pool at 0, convs at 1, 3 in blocks 2-4).
+    A height not divisible by 8 (NYU: 36) floors the 1:8 and 1:4 widths (4, 9); a BEV side not
+    divisible by 8 (NYU: 60) is zero-padded (= empty) to the next multiple and the output cropped.
     """
 
     def __init__(self, f: int = 32):
         super().__init__()
-        if f % 8:
-            raise ValueError(f"the SVPN UNet needs a grid height divisible by 8, got {f}")
+        if f % 2 or f < 8:
+            raise ValueError(f"the SVPN UNet needs an even grid height of at least 8, got {f}")
         c1, c2, c3, c4 = f, int(f * 1.5), f * 2, int(f * 2.5)
         o8, o4, o2 = f // 8, f // 4, f // 2
         self.enc1 = nn.Sequential(*_conv_relu(f, c1), *_conv_relu(c1, c1))
@@ -144,6 +146,9 @@ class UNet2D(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x [B, f, X, Y] -> [B, f/2, X/2, Y/2]."""
+        X, Y = x.shape[-2:]
+        if X % 8 or Y % 8:
+            x = F.pad(x, (0, -Y % 8, 0, -X % 8))
         s1 = self.enc1(x)
         s2 = self.enc2(s1)
         s4 = self.enc3(s2)
@@ -152,7 +157,7 @@ class UNet2D(nn.Module):
         h = F.relu(self.dec_1_4(torch.cat([self.up_1_8_to_1_4(o8), s4], 1)))
         o4 = self.out_1_4(h)
         h = torch.cat([self.up_1_4_to_1_2(o4), s2, self.up_1_8_to_1_2(o8)], 1)
-        return self.out_1_2(F.relu(self.dec_1_2(h)))
+        return self.out_1_2(F.relu(self.dec_1_2(h)))[..., : X // 2, : Y // 2]
 
 
 class SegHead3D(nn.Module):
