@@ -1,4 +1,5 @@
-"""Image encoder: ResNet-18/50 (torchvision state-dict layout) and the 1-level FPN neck (SPEC §3).
+"""Image encoder: ResNet-18/50 (torchvision state-dict layout) or EfficientNet (timm's
+``tf_efficientnet_*`` layout, :mod:`sgn.models.efficientnet`) and the FPN neck (SPEC §3).
 
 The ResNet is written here so that no torchvision dependency is needed; its parameter
 names equal torchvision's (``conv1``, ``bn1``, ``layer1.0.conv1``, ``layer1.0.downsample.0``,
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 import torch.nn as nn
@@ -122,6 +123,22 @@ class ResNet(nn.Module):
                 outs.append(x)
         return outs
 
+    @property
+    def stride(self) -> int:
+        """Stride of the finest requested stage (layer i: 2^(i+1))."""
+        return 2 ** (min(self.out_indices) + 1)
+
+    def channels(self) -> list[int]:
+        return [self.stage_channels[i - 1] for i in self.out_indices]
+
+    def unused_modules(self) -> list[str]:
+        """Stages above the highest requested one (built for checkpoint parity, never run)."""
+        return [f"layer{i}" for i in range(max(self.out_indices) + 1, 5)]
+
+    def frozen_modules(self, frozen_stages: int) -> list[nn.Module]:
+        """The stem and stages 1..``frozen_stages``."""
+        return [self.conv1, self.bn1] + [getattr(self, f"layer{i}") for i in range(1, frozen_stages + 1)]
+
 
 class FPN(nn.Module):
     """1-level FPN of mmdet (lateral 1x1 + output 3x3, both with bias, no norm / activation)."""
@@ -143,19 +160,61 @@ class FPN(nn.Module):
         return [conv(f) for conv, f in zip(self.fpn_convs, lat)]
 
 
+BACKBONE_DEFAULTS = {
+    "resnet": dict(arch="resnet", depth=50, width=64, out_indices=(3,), frozen_stages=1, pretrained=None),
+    "efficientnet": dict(arch="efficientnet", variant="b7", width_mult=None, depth_mult=None, out_indices=(3, 4, 5),
+                         frozen_stages=1, pretrained=None),
+}
+
+
+def build_image_encoder(backbone: Mapping[str, Any] | None, out_channels: int) -> "ImageEncoder":
+    """The encoder a ``model.backbone`` section describes (``arch: resnet`` by default).
+
+    ``resnet``: ``depth``, ``width``, ``out_indices`` (stages 1..4), ``frozen_stages``, ``pretrained``.
+    ``efficientnet``: ``variant`` (``b0``..``b7``; or ``width_mult`` + ``depth_mult``), ``out_indices``
+    (feature levels 1..5, stride 2^level), ``frozen_stages``, ``pretrained`` (a timm checkpoint).
+    Unknown keys raise ``ValueError``.
+    """
+    given = dict(backbone or {})
+    arch = str(given.get("arch", "resnet"))
+    if arch not in BACKBONE_DEFAULTS:
+        raise ValueError(f"model.backbone.arch must be one of {sorted(BACKBONE_DEFAULTS)}, got {arch!r}")
+    cfg = dict(BACKBONE_DEFAULTS[arch])
+    unknown = set(given) - set(cfg)
+    if unknown:
+        raise ValueError(f"unknown model.backbone keys {sorted(unknown)} for arch {arch}; expected some of {sorted(cfg)}")
+    cfg.update(given)
+    if arch == "resnet":
+        net: nn.Module = ResNet(cfg["depth"], cfg["width"], cfg["out_indices"])
+    else:
+        from sgn.models.efficientnet import VARIANTS, EfficientNet
+
+        if (cfg["width_mult"] is None) != (cfg["depth_mult"] is None):
+            raise ValueError("model.backbone: give both width_mult and depth_mult, or neither (then variant)")
+        if cfg["width_mult"] is None:
+            if cfg["variant"] not in VARIANTS:
+                raise ValueError(f"model.backbone.variant must be one of {sorted(VARIANTS)}, got {cfg['variant']!r}")
+            cfg["width_mult"], cfg["depth_mult"] = VARIANTS[cfg["variant"]]
+        net = EfficientNet(cfg["width_mult"], cfg["depth_mult"], cfg["out_indices"])
+    return ImageEncoder(out_channels=out_channels, frozen_stages=cfg["frozen_stages"], pretrained=cfg["pretrained"],
+                        backbone=net)
+
+
 class ImageEncoder(nn.Module):
-    """ResNet + FPN; the first output level (stride 2^(out_index+1)) feeds the view transform.
+    """Backbone + FPN; the first output level (the finest requested) feeds the view transform.
 
     Frozen as in SPEC §3: stem and stages 1..``frozen_stages`` get ``requires_grad=False``;
     every backbone BatchNorm stays in eval mode and its affine parameters are not trained.
+    ``backbone`` (a built ResNet / EfficientNet) replaces the ResNet of ``depth`` / ``width``.
     """
 
     def __init__(self, depth: int = 50, width: int = 64, out_indices: Sequence[int] = (3,), out_channels: int = 128,
-                 frozen_stages: int = 1, norm_eval: bool = True, pretrained: str | None = None):
+                 frozen_stages: int = 1, norm_eval: bool = True, pretrained: str | None = None,
+                 backbone: nn.Module | None = None):
         super().__init__()
-        self.backbone = ResNet(depth, width, out_indices)
-        self.neck = FPN([self.backbone.stage_channels[i - 1] for i in self.backbone.out_indices], out_channels)
-        self.stride = 2 ** (min(self.backbone.out_indices) + 1)
+        self.backbone = backbone if backbone is not None else ResNet(depth, width, out_indices)
+        self.neck = FPN(self.backbone.channels(), out_channels)
+        self.stride = self.backbone.stride
         self.frozen_stages = frozen_stages
         self.norm_eval = norm_eval
         if pretrained:
@@ -163,8 +222,7 @@ class ImageEncoder(nn.Module):
         self._freeze()
 
     def _freeze(self) -> None:
-        frozen = [self.backbone.conv1, self.backbone.bn1]
-        frozen += [getattr(self.backbone, f"layer{i}") for i in range(1, self.frozen_stages + 1)]
+        frozen = self.backbone.frozen_modules(self.frozen_stages)
         for m in frozen:
             for p in m.parameters():
                 p.requires_grad_(False)
@@ -187,8 +245,9 @@ class ImageEncoder(nn.Module):
         return self.neck(self.backbone(img))[0]
 
 
-def load_backbone_weights(backbone: ResNet, path: str) -> None:
-    """Load a torchvision (or mmcv-wrapped) ResNet checkpoint from a local file."""
+def load_backbone_weights(backbone: nn.Module, path: str) -> None:
+    """Load a torchvision (or mmcv-wrapped) ResNet, or a timm EfficientNet, checkpoint from a local file
+    (the classifier's ``fc.*`` / ``classifier.*`` keys are dropped)."""
     from sgn.models.serialization import CheckpointError, safe_load
 
     if not os.path.isfile(path):
@@ -199,14 +258,15 @@ def load_backbone_weights(backbone: ResNet, path: str) -> None:
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise CheckpointError(f"pretrained backbone weights {path} hold no state dict of tensors")
     state = {k[len("backbone."):] if k.startswith("backbone.") else k: v for k, v in state.items()}
-    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    state = {k: v for k, v in state.items() if not k.startswith(("fc.", "classifier."))}
     own = backbone.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     shapes = sorted(k for k in set(own) & set(state) if tuple(own[k].shape) != tuple(state[k].shape))
     if missing or unexpected or shapes:
-        raise ValueError(f"backbone checkpoint {path} does not match ResNet-{backbone.depth} (width "
-                         f"{backbone.conv1.out_channels}): {len(missing)} missing keys {missing[:3]}, "
+        what = (f"ResNet-{backbone.depth} (width {backbone.conv1.out_channels})" if isinstance(backbone, ResNet)
+                else f"EfficientNet (width {backbone.width_mult:g}, depth {backbone.depth_mult:g})")
+        raise ValueError(f"backbone checkpoint {path} does not match {what}: {len(missing)} missing keys {missing[:3]}, "
                          f"{len(unexpected)} unexpected {unexpected[:3]}, {len(shapes)} of another shape {shapes[:3]}")
     backbone.load_state_dict(state, strict=True)
     log.info("loaded backbone weights from %s", path)

@@ -12,7 +12,7 @@ import torch.nn as nn
 
 from sgn.data.classes import get_class_table
 from sgn.models.heads import GeometryHead, OutputHead, SparseSemanticHead, mlp_prior
-from sgn.models.image_encoder import ImageEncoder
+from sgn.models.image_encoder import build_image_encoder
 from sgn.models.losses import sgn_losses
 from sgn.models.mssp import SDB
 from sgn.models.sgm import SGB, DenseSGB
@@ -66,10 +66,7 @@ class SGN(nn.Module):
         self.stage_timer = None  # optional callable name -> context manager (benchmarks)
         if C % 4:
             raise ValueError(f"embed_dims must be divisible by 4 (MSSP works at C/2, its ASPP at C/4), got {C}")
-        bb = dict(depth=50, width=64, out_indices=(3,), frozen_stages=1, pretrained=None)
-        _update_checked(bb, backbone, "model.backbone")
-        self.image_encoder = ImageEncoder(bb["depth"], bb["width"], bb["out_indices"], C, bb["frozen_stages"],
-                                          True, bb["pretrained"])
+        self.image_encoder = build_image_encoder(backbone, C)
         self.flosp = FLoSP(self.image_encoder.stride)
         self.bottleneck = nn.Conv3d(C, C, 3, padding=1)
         self.geometry_head = GeometryHead(C, geo_head_depth)
@@ -94,7 +91,7 @@ class SGN(nn.Module):
     # ------------------------------------------------------------------ bookkeeping
     def unused_modules(self) -> list[str]:
         """Modules built for parity with the reference (and its parameter count) that never run."""
-        names = [f"image_encoder.backbone.layer{i}" for i in range(max(self.image_encoder.backbone.out_indices) + 1, 5)]
+        names = [f"image_encoder.backbone.{n}" for n in self.image_encoder.backbone.unused_modules()]
         names += ["svpn.sgfe.scale_selection", "svpn.unet.up_1_8_to_1_1", "svpn.unet.up_1_4_to_1_1",
                   "sgb.proj_block.scale_selection", "sgb.proj_block_down.scale_selection"]
         return names
