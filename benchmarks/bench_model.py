@@ -25,91 +25,23 @@ import argparse
 import json
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
 import time
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 
 import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from sgn.engine.bench import StageTimer, _maxrss_bytes, _rss_bytes, calibrate_seeds, synthetic_inputs  # noqa: E402
+from sgn.engine.common import markdown_table  # noqa: E402
 from sgn.models import build_model, count_parameters, load_config  # noqa: E402
 
 STAGES = ["encoder", "flosp", "svpn", "sgm", "aggregate", "mssp", "head"]
 DEFAULT_MODELS = ["sgn_s_semantickitti", "sgn_l_semantickitti", "sgn_tiny"]
-
-
-def _rss_bytes() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-
-
-def _maxrss_bytes() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-
-def synthetic_inputs(cfg: dict, device: torch.device, seed: int = 0) -> dict:
-    """A batch of one at the config's real sizes: image, projections, full-image pseudo points."""
-    g = torch.Generator().manual_seed(seed)
-    data = cfg["data"]
-    H, W = data["image_size"]
-    T = len(data["frames"])
-    grid = data["grid_size"]
-    vs = float(data["voxel_size"])
-    origin = torch.tensor(data["origin"], dtype=torch.float64)
-    fgrid = [s // 2 for s in grid]
-    f, cx, cy, cam_h = 0.58 * W, W / 2.0, 0.5 * H, 1.73
-    # projections of the feature-voxel centroids (lidar x fwd, y left, z up -> camera)
-    ii, jj, kk = torch.meshgrid(*[torch.arange(n, dtype=torch.float64) for n in fgrid], indexing="ij")
-    p = torch.stack([ii, jj, kk], -1).reshape(-1, 3) * (2 * vs) + origin + vs
-    zc = p[:, 0]
-    u = torch.round(f * (-p[:, 1]) / zc.clamp_min(1e-6) + cx).long()
-    v = torch.round(f * (-p[:, 2]) / zc.clamp_min(1e-6) + cy).long()
-    fov = (u >= 0) & (u < W) & (v >= 0) & (v < H) & (zc > 0)
-    # pseudo points: every pixel back-projected on a ground plane / wall scene
-    vv, uu = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    wall = 12.0 + 40.0 * torch.rand(W, generator=g, dtype=torch.float64)
-    wall = torch.nn.functional.avg_pool1d(wall.view(1, 1, -1), 31, 1, 15, count_include_pad=False).view(-1)
-    ground = torch.where(vv > cy, f * cam_h / (vv - cy).clamp_min(1e-3), torch.full_like(vv, 1e9))
-    depth = torch.minimum(ground, wall.view(1, -1).expand(H, W)).clamp(max=79.0)
-    depth = depth * (1 + 0.01 * torch.randn(H, W, generator=g, dtype=torch.float64))
-    pts = torch.stack([depth, -(uu - cx) * depth / f, -(vv - cy) * depth / f], -1).reshape(-1, 3)
-    pts = pts[(pts[:, 0] >= 0)]
-    points = torch.cat([pts] * T).float()  # temporal variants merge T clouds
-    return {
-        "img": torch.randn(1, T, 3, H, W, generator=g).to(device),
-        "proj_uv": torch.stack([u, v], 1).view(1, 1, -1, 2).expand(1, T, -1, -1).contiguous().to(device),
-        "fov_mask": fov.view(1, 1, -1).expand(1, T, -1).contiguous().to(device),
-        "points": points.to(device),
-        "points_batch": torch.zeros(points.shape[0], dtype=torch.long, device=device),
-    }
-
-
-class StageTimer:
-    def __init__(self, device: torch.device):
-        self.device = device
-        self.times: dict[str, float] = {}
-        self.mem: dict[str, int] = {}
-
-    def _sync(self):
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-
-    @contextmanager
-    def __call__(self, name: str):
-        self._sync()
-        if self.device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(self.device)
-        t = time.perf_counter()
-        yield
-        self._sync()
-        self.times[name] = self.times.get(name, 0.0) + time.perf_counter() - t
-        if self.device.type == "cuda":
-            self.mem[name] = torch.cuda.max_memory_allocated(self.device)
 
 
 def _setup(name: str, variants: list[str], seed_ratio: float, dev: torch.device):
@@ -124,10 +56,7 @@ def _setup(name: str, variants: list[str], seed_ratio: float, dev: torch.device)
             m.load_state_dict({k: t for k, t in first.items() if not k.startswith("sgb.")}, strict=False)
         models[v] = m
     batch = synthetic_inputs(cfg, dev)
-    with torch.no_grad():  # calibrate the seed share (see module docstring)
-        occ, _ = next(iter(models.values())).svpn(batch["points"], batch["points_batch"], 1)
-        k = max(1, int(round(seed_ratio * occ.numel())))
-        thr = float(torch.topk(occ.flatten(), k).values[-1]) - 1e-6
+    thr = calibrate_seeds(next(iter(models.values())), batch, seed_ratio)  # see the module docstring
     for m in models.values():
         m.seed_threshold = thr
     return cfg, models, batch
@@ -218,14 +147,6 @@ def _child(args_list: list[str]) -> dict | list:
     if proc.returncode != 0 or not line:
         raise RuntimeError(f"benchmark child {' '.join(args_list)} failed:\n{proc.stderr[-2000:]}")
     return json.loads(line[0][len("RESULT "):])
-
-
-def markdown_table(rows: list[list[str]]) -> str:
-    """rows[0] is the header; columns padded to their widest cell."""
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
-    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return "\n".join(lines)
 
 
 def fmt_table(results: list[dict]) -> str:

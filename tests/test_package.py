@@ -64,7 +64,7 @@ def test_sgn_configs_errors(capsys, argv, needle):
 
 
 def test_config_accepts_a_packaged_name_or_a_path(tmp_path, monkeypatch):
-    from sgn.engine.common import load_config
+    from sgn.configs import load_config
     from sgn.models import build_model, count_parameters
 
     assert resolve_config("sgn_tiny") == packaged_config_path("sgn_tiny")

@@ -1,16 +1,22 @@
-"""The configs that ship inside the package (``sgn/configs/*.yaml``, package data).
+"""Configs: the ones that ship inside the package (``sgn/configs/*.yaml``, package data),
+and :func:`load_config`, the one reader of a config for every command and for
+:func:`sgn.models.build_model`.
 
-Read with ``importlib.resources``, so they are there in an installed wheel as in a
-checkout (where the top-level ``configs/`` links to this folder). Every ``--config``
-and :func:`sgn.models.build_model` take a path or one of these names (``sgn_tiny``,
-with or without ``.yaml``); a path that exists wins over a name. Stdlib only.
+The packaged files are read with ``importlib.resources``, so they are there in an installed
+wheel as in a checkout (where the top-level ``configs/`` links to this folder). Every
+``--config`` takes a path or one of these names (``sgn_tiny``, with or without ``.yaml``);
+a path that exists wins over a name. Needs only PyYAML (and that only to load one).
 """
 
 from __future__ import annotations
 
+import copy
 import os
 from importlib import resources
 from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from sgn.errors import SGNUserError
 
 
 def _folder():
@@ -63,3 +69,74 @@ def describe(name: str) -> str:
         if line.strip():
             break
     return ""
+
+
+# ----------------------------------------------------------------------------- loading
+
+def load_config(source: Mapping[str, Any] | str | os.PathLike, overrides: Iterable[str] = ()) -> dict[str, Any]:
+    """The config dict of ``source``: a YAML file's path, a packaged config's name, or a
+    mapping (copied); ``overrides`` are ``KEY=VALUE`` strings (dotted keys, YAML values)
+    applied in order. A file's config gets its stem as ``name`` when it sets none. Errors
+    (not UTF-8, bad YAML, not a mapping, a bad override) are ``SGNUserError`` naming the file."""
+    import yaml
+
+    if isinstance(source, Mapping):
+        cfg: Any = copy.deepcopy(dict(source))
+        path = None
+    else:
+        path = resolve_config(source)
+        try:
+            with open(path, encoding="utf-8") as f:
+                cfg = yaml.safe_load(f)
+        except UnicodeDecodeError:
+            raise SGNUserError(f"config {path} is not a text file (not UTF-8)") from None
+        except yaml.YAMLError as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise SGNUserError(f"config {path} is not valid YAML: {first}") from exc
+        if not isinstance(cfg, dict):
+            raise SGNUserError(f"config {path} must be a mapping at the top level")
+    for item in overrides:
+        set_key(cfg, *parse_override(item))
+    if path is not None:
+        cfg.setdefault("name", path.stem)
+    return cfg
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``"train.epochs=2"`` -> ``("train.epochs", 2)`` (the value parsed as YAML)."""
+    import yaml
+
+    if "=" not in item:
+        raise SGNUserError(f"override {item!r} is not KEY=VALUE (e.g. train.epochs=2)")
+    key, value = (part.strip() for part in item.split("=", 1))
+    if not key or any(not p.strip() for p in key.split(".")):
+        raise SGNUserError(f"override key {key!r} is not a dotted config key (e.g. train.epochs)")
+    try:
+        return key, yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise SGNUserError(f"override {item!r}: value is not valid YAML") from exc
+
+
+def set_key(cfg: dict[str, Any], dotted: str, value: Any) -> None:
+    """``cfg[a][b][c] = value`` for ``dotted`` = ``"a.b.c"``, making missing sections."""
+    node = cfg
+    parts = dotted.split(".")
+    for i, p in enumerate(parts[:-1]):
+        nxt = node.get(p)
+        if nxt is None:
+            nxt = {}
+            node[p] = nxt
+        elif not isinstance(nxt, dict):
+            raise SGNUserError(f"cannot set {dotted}: {'.'.join(parts[:i + 1])} is {nxt!r}, not a section")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def get_key(cfg: Mapping[str, Any], dotted: str) -> Any:
+    """``cfg[a][b][c]`` for ``"a.b.c"``; ``KeyError(dotted)`` when a part is missing."""
+    node: Any = cfg
+    for p in dotted.split("."):
+        if not isinstance(node, Mapping) or p not in node:
+            raise KeyError(dotted)
+        node = node[p]
+    return node

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 import yaml
 
+from sgn.configs import get_key, set_key
 from sgn.errors import SGNUserError
 
 REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
@@ -22,64 +23,6 @@ REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
 
 
 # ----------------------------------------------------------------------------- configs
-
-def load_config(path: str | os.PathLike, overrides: Iterable[str] = ()) -> dict[str, Any]:
-    """Read a YAML config (a path, or the name of a packaged config such as ``sgn_tiny``)
-    and apply ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
-    from sgn.configs import resolve_config
-
-    path = resolve_config(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            cfg = yaml.safe_load(f)
-    except UnicodeDecodeError:
-        raise SGNUserError(f"config {path} is not a text file (not UTF-8)") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).strip().splitlines()[0]
-        raise SGNUserError(f"config {path} is not valid YAML: {first}") from exc
-    if not isinstance(cfg, dict):
-        raise SGNUserError(f"config {path} must be a mapping at the top level")
-    for item in overrides:
-        set_key(cfg, *parse_override(item))
-    cfg.setdefault("name", path.stem)
-    return cfg
-
-
-def parse_override(item: str) -> tuple[str, Any]:
-    from sgn.engine.schema import check_override_key
-
-    if "=" not in item:
-        raise SGNUserError(f"override {item!r} is not KEY=VALUE (e.g. train.epochs=2)")
-    key, value = item.split("=", 1)
-    check_override_key(key.strip())
-    try:
-        return key.strip(), yaml.safe_load(value)
-    except yaml.YAMLError as exc:
-        raise SGNUserError(f"override {item!r}: value is not valid YAML") from exc
-
-
-def set_key(cfg: dict[str, Any], dotted: str, value: Any) -> None:
-    node = cfg
-    parts = dotted.split(".")
-    for i, p in enumerate(parts[:-1]):
-        nxt = node.get(p)
-        if nxt is None:
-            nxt = {}
-            node[p] = nxt
-        elif not isinstance(nxt, dict):
-            raise SGNUserError(f"cannot set {dotted}: {'.'.join(parts[:i + 1])} is {nxt!r}, not a section")
-        node = nxt
-    node[parts[-1]] = value
-
-
-def get_key(cfg: Mapping[str, Any], dotted: str) -> Any:
-    node: Any = cfg
-    for p in dotted.split("."):
-        if not isinstance(node, Mapping) or p not in node:
-            raise KeyError(dotted)
-        node = node[p]
-    return node
-
 
 def require_keys(cfg: Mapping[str, Any], sections: Sequence[str], source: str = "config") -> None:
     """One-line error naming the first missing key of the given sections."""
@@ -217,3 +160,11 @@ def read_volume(path: str | os.PathLike, table, grid_size: Sequence[int] | None 
         invalid = path.with_suffix(".invalid")
         return labels_from_voxel_files(path, invalid if invalid.is_file() else None, grid, table)
     raise SGNUserError(f"{path}: unsupported file type (use .label or .npy)")
+
+
+def markdown_table(rows: list[list[str]]) -> str:
+    """A markdown table; ``rows[0]`` is the header; columns padded to their widest cell."""
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return "\n".join(lines)

@@ -53,7 +53,8 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
          epochs: int | None = None, device: str = "cpu", seed: int = 0) -> dict[str, Any]:
     """Run the demo into ``out``; returns paths and metrics."""
     from sgn.data import build_dataset, synthetic_data_config
-    from sgn.engine.common import load_config, prepare_config
+    from sgn.configs import load_config
+    from sgn.engine.common import prepare_config
     from sgn.engine.distributed import init_distributed
     from sgn.engine.evaluate import evaluate_model, load_trained_model, write_metrics
     from sgn.engine.predict import predict, prediction_path

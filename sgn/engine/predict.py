@@ -173,7 +173,8 @@ def run_own_camera(args: argparse.Namespace) -> int:
     from sgn.errors import SGNUserError
     from sgn.data.image_folder import ImageFolderDataset
     from sgn.data.io import check_output_path, write_text_atomic
-    from sgn.engine.common import load_config, prepare_config
+    from sgn.configs import load_config
+    from sgn.engine.common import prepare_config
     from sgn.engine.distributed import cleanup_distributed, init_distributed
     from sgn.engine.evaluate import load_trained_model
 
@@ -230,7 +231,8 @@ def run_own_camera(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from sgn.data import build_dataset
-    from sgn.engine.common import load_config, prepare_config
+    from sgn.configs import load_config
+    from sgn.engine.common import prepare_config
     from sgn.engine.distributed import barrier, cleanup_distributed, init_distributed
     from sgn.engine.evaluate import load_trained_model
 

@@ -1,4 +1,5 @@
-"""``sgn train``: the training loop (SPEC §10).
+"""``sgn train``: a run's set-up around the training loop (SPEC §10); the loop and its step
+are ``sgn.engine.trainer``, its periodic parts ``sgn.engine.hooks``.
 
 AdamW + per-iteration cosine schedule with linear warmup, global-norm gradient
 clipping, validation every ``train.val_every`` epochs, ``last.pth`` / ``best.pth``
@@ -14,8 +15,6 @@ the same losses as an uninterrupted one (bit-for-bit on CPU).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import logging
 import math
 import os
@@ -26,13 +25,15 @@ from typing import Any, Callable, Mapping
 import torch
 from torch.utils.data import DataLoader
 
-from sgn.errors import SGNUserError
+from sgn.configs import load_config
 from sgn.engine import checkpoint as ckpt_io
-from sgn.engine.common import (check_checkpoint_fits, load_config, prepare_config, seed_everything,
-                               to_device, worker_init_fn)
-from sgn.engine.distributed import (DistInfo, ShardedSampler, all_reduce_mean_dict, barrier, broadcast_buffers,
-                                   init_distributed)
-from sgn.engine.optim import build_optimizer, build_scheduler, trainable_parameters
+from sgn.engine.common import check_checkpoint_fits, prepare_config, seed_everything, worker_init_fn
+from sgn.engine.distributed import DistInfo, ShardedSampler, init_distributed
+from sgn.engine.hooks import (Callback, EpochCheckpoint, JsonlLogger, MetricsLog, PeriodicCheckpoint, ProgressBar,
+                              Validation)
+from sgn.engine.optim import build_optimizer, build_scheduler
+from sgn.engine.trainer import Trainer
+from sgn.errors import SGNUserError
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ TRAIN_DEFAULTS: dict[str, Any] = {
     "checkpoint_every": 0,       # iterations between mid-epoch checkpoints (0: epoch ends only)
     "best_metric": "miou",
     "amp": False,                # CUDA only: true / "fp16" / "bf16"
-    "find_unused_parameters": True,
+    "find_unused_parameters": False,  # SGN uses every trainable parameter in every step
     "val_split": "val",
     "deterministic": None,       # torch.use_deterministic_algorithms; None: on for CPU runs, off on CUDA
 }
@@ -75,13 +76,6 @@ def build_loader(dataset, batch_size: int, sampler: ShardedSampler, num_workers:
                       worker_init_fn=worker_init_fn if num_workers > 0 else None, generator=g)
 
 
-def _autocast(info: DistInfo, amp: Any):
-    if not amp or info.device.type != "cuda":
-        return contextlib.nullcontext()
-    dtype = torch.bfloat16 if str(amp).lower() == "bf16" else torch.float16
-    return torch.autocast(device_type="cuda", dtype=dtype)
-
-
 def set_deterministic(flag: Any, info: DistInfo) -> None:
     """Deterministic kernels (default on CPU).
 
@@ -96,88 +90,6 @@ def set_deterministic(flag: Any, info: DistInfo) -> None:
     if on and info.device.type == "cuda":
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(on, warn_only=True)
-
-
-def wrap_model(model: torch.nn.Module, info: DistInfo, find_unused_parameters: bool = True) -> torch.nn.Module:
-    """DistributedDataParallel around ``model`` in a multi-process run, else ``model`` itself."""
-    if not info.distributed:
-        return model
-    return torch.nn.parallel.DistributedDataParallel(
-        model, device_ids=[info.device.index] if info.device.type == "cuda" else None,
-        find_unused_parameters=find_unused_parameters)
-
-
-def forward_backward(ddp_model: torch.nn.Module, model: torch.nn.Module, batch: Mapping[str, Any],
-                     info: DistInfo, amp: Any = False, scaler: Any = None
-                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """One forward and backward pass; gradients land in ``model``'s parameters.
-
-    The forward runs through the DDP wrapper (so backward averages gradients over
-    processes); the loss is the model's own ``loss`` (sum of its terms).
-    """
-    with _autocast(info, amp):
-        out = ddp_model(batch)
-        losses = model.loss(out, batch)
-    total = sum(losses.values())
-    if scaler is not None:
-        scaler.scale(total).backward()
-    else:
-        total.backward()
-    return total, losses
-
-
-class JsonlLogger:
-    """Rank-0 JSON lines (``log.jsonl``) plus TensorBoard scalars when it is installed."""
-
-    def __init__(self, work_dir: Path, enabled: bool, resume_from: int | None = None, tensorboard: bool = True):
-        """A fresh run starts a new log; a resumed one keeps the records up to its
-        checkpoint's iteration ``resume_from`` (later ones are about to be redone)."""
-        self.enabled = enabled
-        self.file = None
-        self.tb = None
-        if not enabled:
-            return
-        work_dir.mkdir(parents=True, exist_ok=True)
-        path = work_dir / "log.jsonl"
-        kept: list[str] = []
-        if resume_from is not None and path.is_file():
-            for line in path.read_text().splitlines():
-                try:
-                    if int(json.loads(line).get("global_iter", 0)) <= resume_from:
-                        kept.append(line)
-                except (ValueError, AttributeError):
-                    continue
-        self.file = open(path, "w")
-        for line in kept:
-            self.file.write(line + "\n")
-        self.file.flush()
-        if tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:
-                log.debug("tensorboard not installed; logging to log.jsonl only")
-            else:
-                self.tb = SummaryWriter(str(work_dir / "tb"))
-
-    def write(self, record: Mapping[str, Any], step: int, prefix: str) -> None:
-        if not self.enabled:
-            return
-        self.file.write(json.dumps(record) + "\n")
-        self.file.flush()
-        if self.tb is not None:
-            for k, v in record.items():
-                if isinstance(v, (int, float)) and k not in ("epoch", "iter", "global_iter"):
-                    self.tb.add_scalar(f"{prefix}/{k}", v, step)
-                elif isinstance(v, Mapping):
-                    for kk, vv in v.items():
-                        if isinstance(vv, (int, float)):
-                            self.tb.add_scalar(f"{prefix}/{k}/{kk}", vv, step)
-
-    def close(self) -> None:
-        if self.file is not None:
-            self.file.close()
-        if self.tb is not None:
-            self.tb.close()
 
 
 RUN_FILES = ("last.pth", "best.pth", "log.jsonl")
@@ -243,11 +155,6 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
     ``force``: start over in a ``work_dir`` that holds another run (deleting it); without
     it (and without ``resume``) such a folder is refused.
     """
-    from sgn.data import build_dataset
-    from sgn.data.dataset import loader_batches
-    from sgn.engine.evaluate import evaluate_model
-    from sgn.models import build_model
-
     tcfg = train_settings(cfg)
     work_dir = Path(work_dir)
     if max_iters is not None and max_iters < 1:
@@ -255,29 +162,9 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
     info = init_distributed(device)
     prepare_work_dir(work_dir, resume, force, info.is_main)
     set_deterministic(tcfg["deterministic"], info)
-    seed = int(tcfg["seed"])
-    seed_everything(seed)
+    seed_everything(int(tcfg["seed"]))
 
-    train_set = build_dataset(cfg["data"], "train")
-    if len(train_set) == 0:
-        raise SGNUserError(f"the train split of {cfg['data']['root']} is empty")
-    val_every = int(tcfg["val_every"])
-    val_set = build_dataset(cfg["data"], tcfg["val_split"]) if val_every > 0 else None
-    batch_size = int(tcfg["batch_size"])
-    sampler = ShardedSampler(len(train_set), info.rank, info.world_size, shuffle=True, seed=seed)
-    loader = build_loader(train_set, batch_size, sampler, int(tcfg["num_workers"]), seed,
-                          pin_memory=info.device.type == "cuda")
-    iters_per_epoch = math.ceil(len(sampler) / batch_size)
-    epochs = int(tcfg["epochs"])
-
-    model = build_model(cfg).to(info.device)
-    optimizer = build_optimizer(model, tcfg)
-    scheduler = build_scheduler(optimizer, tcfg, iters_per_epoch)
-    amp = tcfg["amp"]
-    scaler = torch.amp.GradScaler("cuda") if amp and str(amp).lower() != "bf16" and info.device.type == "cuda" else None
-
-    epoch, iter_in_epoch, global_iter = 0, 0, 0
-    best: dict[str, Any] = {"metric": tcfg["best_metric"], "value": None, "epoch": None}
+    trainer = build_trainer(cfg, tcfg, info, work_dir)
     if resume:
         path = work_dir / "last.pth" if resume == "auto" else Path(resume)
         state = ckpt_io.load_checkpoint(path, map_location="cpu")  # RNG states must stay on the CPU
@@ -286,128 +173,54 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                 raise SGNUserError(f"checkpoint {path} cannot resume training: no {key!r} state")
         check_checkpoint_fits(state, cfg, path)
         check_resume_config(cfg, state.get("config"), path)
-        ckpt_io.load_model_weights(model, state, path)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        if scaler is not None and state.get("scaler"):
-            scaler.load_state_dict(state["scaler"])
-        epoch, iter_in_epoch, global_iter = int(state["epoch"]), int(state["iter_in_epoch"]), int(state["global_iter"])
-        best = state.get("best", best)
-        ckpt_io.set_rng_state(state["rng"])
+        trainer.load_state(state, path)
         if info.is_main:
-            log.info("resumed from %s at epoch %d, iteration %d", path, epoch, global_iter)
+            log.info("resumed from %s at epoch %d, iteration %d", path, trainer.progress.epoch,
+                     trainer.progress.global_iter)
 
-    ddp_model = wrap_model(model, info, bool(tcfg["find_unused_parameters"]))
-    clip_params = [p for _, p in trainable_parameters(model)]
-
-    logger = JsonlLogger(work_dir, enabled=info.is_main, resume_from=global_iter if resume else None)
+    logger = JsonlLogger(work_dir, enabled=info.is_main, resume_from=trainer.progress.global_iter if resume else None)
     if info.is_main:
         import yaml
 
         from sgn.data.io import write_text_atomic
 
         write_text_atomic(work_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
-
-    def save(name: str) -> None:
-        if not info.is_main:
-            return
-        ckpt_io.save_checkpoint(work_dir / name, {
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict() if scaler else None,
-            "epoch": epoch, "iter_in_epoch": iter_in_epoch, "global_iter": global_iter,
-            "config": cfg, "rng": ckpt_io.rng_state(), "best": best,
-        })
-
-    last_val: dict[str, Any] | None = None
-    stopped = False
+    val_every = int(tcfg["val_every"])
+    validation = Validation(build_dataset_for(cfg, tcfg["val_split"]) if val_every > 0 else None, val_every,
+                            logger, progress, int(tcfg["num_workers"]))
+    trainer.register([MetricsLog(logger, int(tcfg["log_every"]))]
+                     + ([Callback(on_iteration)] if on_iteration is not None else [])
+                     + [ProgressBar(progress and info.is_main), PeriodicCheckpoint(int(tcfg["checkpoint_every"])),
+                        validation, EpochCheckpoint()])
     t_start = time.time()
-    try:
-        while epoch < epochs and not stopped:
-            model.train()
-            sampler.set_epoch(epoch, start=iter_in_epoch * batch_size)
-            train_set.set_epoch(epoch, seed)  # augmentation: a function of (seed, epoch, sample index)
-            loader.generator.manual_seed(seed * 100003 + epoch)  # type: ignore[union-attr]
-            bar = None
-            if progress and info.is_main:
-                from tqdm import tqdm
-                bar = tqdm(total=iters_per_epoch, initial=iter_in_epoch, desc=f"epoch {epoch + 1}/{epochs}",
-                           dynamic_ncols=True, leave=True)
-            t_iter = time.time()
-            for batch in loader_batches(loader):
-                batch = to_device(batch, info.device)
-                optimizer.zero_grad(set_to_none=True)
-                total, losses = forward_backward(ddp_model, model, batch, info, amp, scaler)
-                values = {k: float(v.detach()) for k, v in losses.items()}
-                values["loss"] = float(total.detach())
-                if not math.isfinite(values["loss"]) and scaler is None:
-                    terms = ", ".join(f"{k}={v:.4g}" for k, v in values.items())
-                    # diverged (lr, data): the user's to fix, so a plain one-line error, not a "bug"
-                    raise SGNUserError(f"non-finite loss at iteration {global_iter + 1} ({terms})")
-                if scaler is not None:
-                    scaler.unscale_(optimizer)
-                clip = float(tcfg["grad_clip"] or 0)
-                if clip > 0:
-                    gnorm: float | None = float(torch.nn.utils.clip_grad_norm_(clip_params, clip))
-                else:
-                    gnorm = None
-                lr = float(optimizer.param_groups[0]["lr"])
-                if scaler is not None:
-                    scaler.step(optimizer)
-                    scaler.update()
-                else:
-                    optimizer.step()
-                scheduler.step()
-                iter_in_epoch += 1
-                global_iter += 1
-                now = time.time()
-                if global_iter % int(tcfg["log_every"]) == 0 or iter_in_epoch == iters_per_epoch:
-                    values = all_reduce_mean_dict(values, info)
-                    record = {"type": "train", "epoch": epoch, "iter": iter_in_epoch, "global_iter": global_iter,
-                              "lr": lr, "grad_norm": gnorm, "time": now - t_iter, **values}
-                    logger.write(record, global_iter, "train")
-                if on_iteration is not None:
-                    on_iteration(global_iter, values)
-                if bar is not None:
-                    bar.set_postfix({k.replace("loss_", ""): f"{v:.3f}" for k, v in values.items()}, refresh=False)
-                    bar.update(1)
-                t_iter = now
-                done_epoch = iter_in_epoch >= iters_per_epoch
-                if max_iters is not None and global_iter >= max_iters and not done_epoch:
-                    stopped = True
-                    save("last.pth")
-                    break
-                every = int(tcfg["checkpoint_every"])
-                if every > 0 and global_iter % every == 0 and not done_epoch:
-                    save("last.pth")
-            if bar is not None:
-                bar.close()
-            if stopped:
-                break
-            epoch += 1
-            iter_in_epoch = 0
-            broadcast_buffers(model, info)
-            if val_set is not None and val_every > 0 and (epoch % val_every == 0 or epoch == epochs):
-                last_val = evaluate_model(model, cfg, val_set, info, progress=progress,
-                                          num_workers=int(tcfg["num_workers"]))
-                value = last_val.get(best["metric"])
-                rec = {"type": "val", "epoch": epoch - 1, "global_iter": global_iter,
-                       **{k: last_val[k] for k in ("iou", "precision", "recall", "miou", "per_class_iou")}}
-                logger.write(rec, global_iter, "val")
-                if info.is_main:
-                    log.info("epoch %d: val IoU %.2f  mIoU %.2f", epoch, 100 * last_val["iou"], 100 * last_val["miou"])
-                if value is not None and (best["value"] is None or value > best["value"]):
-                    best = {"metric": best["metric"], "value": float(value), "epoch": epoch - 1}
-                    save("best.pth")
-            save("last.pth")
-            if max_iters is not None and global_iter >= max_iters:
-                stopped = epoch < epochs
-                break
-        barrier(info)
-    finally:
-        logger.close()
-    return {"work_dir": str(work_dir), "epoch": epoch, "global_iter": global_iter, "stopped": stopped,
-            "best": best, "val": last_val, "seconds": time.time() - t_start, "rank": info.rank,
+    stopped = trainer.train(max_iters)
+    p = trainer.progress
+    return {"work_dir": str(work_dir), "epoch": p.epoch, "global_iter": p.global_iter, "stopped": stopped,
+            "best": p.best, "val": validation.last, "seconds": time.time() - t_start, "rank": info.rank,
             "world_size": info.world_size}
+
+
+def build_dataset_for(cfg: Mapping[str, Any], split: str) -> Any:
+    from sgn.data import build_dataset
+
+    return build_dataset(cfg["data"], split)
+
+
+def build_trainer(cfg: Mapping[str, Any], tcfg: Mapping[str, Any], info: DistInfo, work_dir: Path) -> Trainer:
+    """The train split's loader, the model on its device, its optimizer and schedule."""
+    from sgn.models import build_model
+
+    train_set = build_dataset_for(cfg, "train")
+    if len(train_set) == 0:
+        raise SGNUserError(f"the train split of {cfg['data']['root']} is empty")
+    seed, batch_size = int(tcfg["seed"]), int(tcfg["batch_size"])
+    sampler = ShardedSampler(len(train_set), info.rank, info.world_size, shuffle=True, seed=seed)
+    loader = build_loader(train_set, batch_size, sampler, int(tcfg["num_workers"]), seed,
+                          pin_memory=info.device.type == "cuda")
+    model = build_model(cfg).to(info.device)
+    optimizer = build_optimizer(model, tcfg)
+    scheduler = build_scheduler(optimizer, tcfg, math.ceil(len(sampler) / batch_size))
+    return Trainer(model, optimizer, scheduler, loader, sampler, train_set, info, tcfg, cfg, work_dir)
 
 
 # ------------------------------------------------------------------------- command line

@@ -10,6 +10,7 @@ from typing import Any, Mapping, Sequence
 import torch
 import torch.nn as nn
 
+from sgn.configs import load_config
 from sgn.data.classes import get_class_table
 from sgn.models.heads import GeometryHead, OutputHead, SparseSemanticHead, mlp_prior
 from sgn.models.image_encoder import build_image_encoder
@@ -22,7 +23,6 @@ from sgn.models.view_transform import FLoSP
 log = logging.getLogger(__name__)
 
 # SPEC §1.3 / §1.4: the CE weights of each dataset; their one source is the class table
-CLASS_WEIGHTS = {name: list(get_class_table(name).weights) for name in ("semantickitti", "kitti360")}
 
 
 def _update_checked(defaults: dict, given: Mapping[str, Any] | None, where: str) -> None:
@@ -185,20 +185,6 @@ class SGN(nn.Module):
 
 
 # ---------------------------------------------------------------------- config
-def load_config(cfg: Mapping[str, Any] | str | os.PathLike) -> dict:
-    """A config dict as loaded from YAML, the path of a YAML file, or a packaged config's name."""
-    if isinstance(cfg, (str, os.PathLike)):
-        import yaml
-
-        from sgn.configs import resolve_config
-
-        with open(resolve_config(cfg)) as f:
-            cfg = yaml.safe_load(f)
-    if not isinstance(cfg, Mapping) or "model" not in cfg:
-        raise ValueError("config must be a mapping with a 'model' section")
-    return dict(cfg)
-
-
 _MODEL_KEYS = {"embed_dims", "backbone", "mssp_depth", "geo_head_depth", "svpn", "sgb_scales", "seed_threshold",
                "min_seeds", "class_weights", "dense_sgm", "check_inputs", "num_classes", "grid_size", "voxel_size",
                "origin"}
@@ -208,6 +194,8 @@ def build_model(cfg: Mapping[str, Any] | str | os.PathLike, **overrides: Any) ->
     """Build SGN from a config: ``cfg["model"]`` for the architecture; grid, volume and class
     count come from ``cfg["data"]`` unless the model section sets them."""
     cfg = load_config(cfg)
+    if "model" not in cfg:
+        raise ValueError("config must be a mapping with a 'model' section")
     m = dict(cfg["model"] or {})
     m.update(overrides)
     unknown = set(m) - _MODEL_KEYS

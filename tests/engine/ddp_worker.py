@@ -10,7 +10,8 @@ import yaml
 from sgn.data import build_dataset, collate
 from sgn.engine.common import seed_everything
 from sgn.engine.distributed import ShardedSampler, cleanup_distributed, init_distributed
-from sgn.engine.train import forward_backward, train, wrap_model
+from sgn.engine.train import train
+from sgn.engine.trainer import forward_backward, wrap_model
 from sgn.models import build_model
 
 

@@ -14,7 +14,7 @@ from sgn.engine.checkpoint import load_checkpoint
 from sgn.engine.common import prepare_config, seed_everything
 from sgn.engine.distributed import DistInfo
 from sgn.engine.evaluate import evaluate_model, load_trained_model
-from sgn.engine.train import forward_backward
+from sgn.engine.trainer import forward_backward
 from sgn.models import build_model
 
 from tests.helpers import REPO, tiny_config, write_config

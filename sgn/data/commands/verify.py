@@ -337,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
     from sgn.data.semantic_kitti import SEMANTIC_KITTI_SPLITS
 
     if args.config:
-        from sgn.engine.common import load_config
+        from sgn.configs import load_config
 
         data = dict(load_config(args.config, args.overrides).get("data") or {})
         if args.dataset:
@@ -347,7 +347,7 @@ def run(args: argparse.Namespace) -> int:
             raise SGNUserError("give --config C, or --data-root R (with --dataset)")
         data = {"dataset": args.dataset or "semantickitti"}
         if args.overrides:
-            from sgn.engine.common import parse_override, set_key
+            from sgn.configs import parse_override, set_key
 
             cfg = {"data": data}
             for item in args.overrides:

@@ -1,0 +1,382 @@
+"""``sgn bench``: the efficiency report of a config, as a paper's table needs it.
+
+    sgn bench --config sgn_l_semantickitti --threads 1
+    sgn bench --config sgn_tiny --train --json bench.json
+    sgn bench --config sgn_s_semantickitti --set data.image_size=[192,640]
+
+For one batch at the config's input size (a synthetic road scene: random image, every
+pixel's pseudo point; random weights, the seed threshold calibrated so that ``--seed-ratio``
+of the feature voxels are seeds, since with random weights the share would be arbitrary):
+
+- parameters: all / trainable / used (on the training graph);
+- FLOPs per stage, counted by ``torch.utils.flop_counter`` with our sparse convolutions
+  registered (``2 x pairs x Cin x Cout`` for the forward and for the weight gradient);
+- latency per stage: the median over ``--repeats`` forwards after ``--warmup`` ones;
+- the achieved FLOP rate per stage as a fraction of this machine's float32 GEMM rate
+  (``torch.mm`` of 2048 x 2048, measured in the same run at the same thread count);
+- peak memory of a forward: on CPU the peak resident set (``ru_maxrss``) over the resident
+  size before it; on CUDA ``torch.cuda.max_memory_allocated``;
+- with ``--train``: one training step (forward, loss, backward, AdamW), latency and FLOPs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import time
+from contextlib import contextmanager, nullcontext
+from typing import Any, Iterator, Mapping
+
+import torch
+
+STAGES = ("encoder", "flosp", "geometry", "svpn", "sgm", "aggregate", "mssp", "head")
+
+
+# ----------------------------------------------------------------------------- inputs
+
+def synthetic_inputs(cfg: Mapping[str, Any], device: torch.device, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A batch of one at the config's real sizes: ``img [1, T, 3, H, W]``, the projections of the
+    feature voxels (``proj_uv [1, T, Nf, 2]``, ``fov_mask [1, T, Nf]``) and a full-image pseudo
+    point cloud (``points [P, 3]``, every pixel back-projected on a ground plane / wall scene,
+    like the real ~450k-point clouds; T copies for the temporal variants)."""
+    g = torch.Generator().manual_seed(seed)
+    data = cfg["data"]
+    H, W = data["image_size"]
+    T = len(data["frames"])
+    grid = data["grid_size"]
+    vs = float(data["voxel_size"])
+    origin = torch.tensor(data["origin"], dtype=torch.float64)
+    fgrid = [s // 2 for s in grid]
+    f, cx, cy, cam_h = 0.58 * W, W / 2.0, 0.5 * H, 1.73
+    # projections of the feature-voxel centroids (lidar x fwd, y left, z up -> camera)
+    ii, jj, kk = torch.meshgrid(*[torch.arange(n, dtype=torch.float64) for n in fgrid], indexing="ij")
+    p = torch.stack([ii, jj, kk], -1).reshape(-1, 3) * (2 * vs) + origin + vs
+    zc = p[:, 0]
+    u = torch.round(f * (-p[:, 1]) / zc.clamp_min(1e-6) + cx).long()
+    v = torch.round(f * (-p[:, 2]) / zc.clamp_min(1e-6) + cy).long()
+    fov = (u >= 0) & (u < W) & (v >= 0) & (v < H) & (zc > 0)
+    vv, uu = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    wall = 12.0 + 40.0 * torch.rand(W, generator=g, dtype=torch.float64)
+    wall = torch.nn.functional.avg_pool1d(wall.view(1, 1, -1), 31, 1, 15, count_include_pad=False).view(-1)
+    ground = torch.where(vv > cy, f * cam_h / (vv - cy).clamp_min(1e-3), torch.full_like(vv, 1e9))
+    depth = torch.minimum(ground, wall.view(1, -1).expand(H, W)).clamp(max=79.0)
+    depth = depth * (1 + 0.01 * torch.randn(H, W, generator=g, dtype=torch.float64))
+    pts = torch.stack([depth, -(uu - cx) * depth / f, -(vv - cy) * depth / f], -1).reshape(-1, 3)
+    pts = pts[(pts[:, 0] >= 0)]
+    points = torch.cat([pts] * T).float()  # temporal variants merge T clouds
+    return {
+        "img": torch.randn(1, T, 3, H, W, generator=g).to(device),
+        "proj_uv": torch.stack([u, v], 1).view(1, 1, -1, 2).expand(1, T, -1, -1).contiguous().to(device),
+        "fov_mask": fov.view(1, 1, -1).expand(1, T, -1).contiguous().to(device),
+        "points": points.to(device),
+        "points_batch": torch.zeros(points.shape[0], dtype=torch.long, device=device),
+    }
+
+
+def training_targets(cfg: Mapping[str, Any], device: torch.device, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random ``target_1_1 [1, X, Y, Z]`` / ``target_1_2`` (half of the voxels empty) for a step."""
+    g = torch.Generator().manual_seed(seed)
+    grid = list(cfg["data"]["grid_size"])
+    K = int(cfg["data"]["num_classes"])
+    out = {}
+    for key, shape in (("target_1_1", grid), ("target_1_2", [s // 2 for s in grid])):
+        y = torch.randint(1, K, [1] + shape, generator=g)
+        y[torch.rand([1] + shape, generator=g) < 0.5] = 0
+        out[key] = y.to(device)
+    return out
+
+
+def calibrate_seeds(model: torch.nn.Module, batch: Mapping[str, torch.Tensor], seed_ratio: float) -> float:
+    """Set ``model.seed_threshold`` so that ``seed_ratio`` of the feature voxels are seeds."""
+    with torch.no_grad():
+        occ, _ = model.svpn(batch["points"], batch["points_batch"], 1)
+    k = max(1, int(round(seed_ratio * occ.numel())))
+    thr = float(torch.topk(occ.flatten(), k).values[-1]) - 1e-6
+    model.seed_threshold = thr
+    return thr
+
+
+# ----------------------------------------------------------------------------- counters
+
+class StageTimer:
+    """``model.stage_timer``: wall time (and on CUDA the peak memory) of each named stage,
+    summed over the calls since it was made."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.times: dict[str, float] = {}
+        self.mem: dict[str, int] = {}
+
+    def _sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        self._sync()
+        if self.device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(self.device)
+        t = time.perf_counter()
+        yield
+        self._sync()
+        self.times[name] = self.times.get(name, 0.0) + time.perf_counter() - t
+        if self.device.type == "cuda":
+            self.mem[name] = torch.cuda.max_memory_allocated(self.device)
+
+
+def _pairs(nbr: torch.Tensor) -> int:
+    return int((nbr >= 0).sum())
+
+
+def _conv_forward_flops(x, weight, bias, nbr, centre, algo=0, reverse=False, out_val=None) -> int:
+    return 2 * _pairs(nbr) * int(weight.shape[1]) * int(weight.shape[2])
+
+
+def _conv_weight_grad_flops(x, grad_out, nbr, centre, algo=0, out_val=None) -> int:
+    return 2 * _pairs(nbr) * int(x.shape[1]) * int(grad_out.shape[1])
+
+
+def sparse_flop_formulas() -> dict[Any, Any]:
+    """FLOP formulas of our sparse ops for ``FlopCounterMode(custom_mapping=...)`` (they read the
+    neighbour map, so they get the real tensors); empty without the C++ extension, where the
+    torch backend's own matmuls are counted instead."""
+    from sgn.sparse import ops
+
+    if not ops.extension_loaded():
+        return {}
+    for fn in (_conv_forward_flops, _conv_weight_grad_flops):
+        fn._get_raw = True  # type: ignore[attr-defined]
+    return {torch.ops.sgn.conv_forward: _conv_forward_flops, torch.ops.sgn.conv_weight_grad: _conv_weight_grad_flops}
+
+
+class StageFlops:
+    """``model.stage_timer`` that counts the FLOPs of each stage (one counter per stage)."""
+
+    def __init__(self):
+        self.flops: dict[str, int] = {}
+        self.mapping = sparse_flop_formulas()
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        from torch.utils.flop_counter import FlopCounterMode
+
+        counter = FlopCounterMode(display=False, custom_mapping=self.mapping)
+        with counter:
+            yield
+        self.flops[name] = self.flops.get(name, 0) + int(counter.get_total_flops())
+
+
+def count_flops(fn, mapping: dict[Any, Any] | None = None) -> int:
+    """FLOPs of ``fn()`` (sparse ops included)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False, custom_mapping=sparse_flop_formulas() if mapping is None else mapping)
+    with counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def gemm_rate(device: torch.device, n: int = 2048, repeats: int = 5) -> float:
+    """This machine's float32 GEMM rate in FLOP/s (median of ``repeats`` ``torch.mm`` of n x n)."""
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    torch.mm(a, b)
+    times = []
+    for _ in range(repeats):
+        sync()
+        t = time.perf_counter()
+        torch.mm(a, b)
+        sync()
+        times.append(time.perf_counter() - t)
+    return 2 * n ** 3 / statistics.median(times)
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _maxrss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+# ----------------------------------------------------------------------------- the report
+
+def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup: int = 1, seed_ratio: float = 0.10,
+          train: bool = False, amp: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """The report's numbers for ``cfg`` (see the module docstring); a JSON-ready dict."""
+    from tqdm import tqdm
+
+    from sgn.models import build_model, count_parameters
+
+    dev = torch.device(device)
+    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
+    autocast = (torch.autocast(device_type=dev.type, dtype={"bf16": torch.bfloat16, "fp16": torch.float16}[amp])
+                if amp else nullcontext())
+    rate = gemm_rate(dev)
+    torch.manual_seed(0)
+    model = build_model(cfg).to(dev).eval()
+    batch = synthetic_inputs(cfg, dev)
+    threshold = calibrate_seeds(model, batch, seed_ratio)
+
+    # FLOPs, one counted forward per stage
+    counter = StageFlops()
+    model.stage_timer = counter
+    with torch.no_grad(), autocast:
+        seeds = int(model(batch)["seed_coords"].shape[0])
+
+    # memory of one forward, then the timed ones
+    if dev.type == "cuda":
+        sync()
+        torch.cuda.reset_peak_memory_stats(dev)
+        base = torch.cuda.memory_allocated(dev)
+    rss_before = _rss_bytes()
+    totals, stages = [], []
+    bar = tqdm(total=warmup + repeats, desc="forward", disable=not progress, dynamic_ncols=True)
+    with torch.no_grad(), autocast:
+        for i in range(warmup + repeats):
+            timer = StageTimer(dev)
+            model.stage_timer = timer
+            sync()
+            t = time.perf_counter()
+            model(batch)
+            sync()
+            if i == 0:
+                peak = (torch.cuda.max_memory_allocated(dev) - base if dev.type == "cuda"
+                        else max(0, _maxrss_bytes() - rss_before))
+            if i >= warmup:
+                totals.append(time.perf_counter() - t)
+                stages.append(timer.times)
+            bar.update(1)
+    bar.close()
+    model.stage_timer = None
+
+    stage_s = {s: statistics.median(st.get(s, 0.0) for st in stages) for s in STAGES if s in stages[0]}
+    forward = {
+        "latency_s": statistics.median(totals), "latency_min_s": min(totals),
+        "flops": sum(counter.flops.values()),
+        "stages": {s: {"latency_s": stage_s[s], "flops": counter.flops.get(s, 0)} for s in stage_s},
+    }
+    for row in [forward] + list(forward["stages"].values()):
+        t = row["latency_s"]
+        row["gflops_per_s"] = row["flops"] / t / 1e9 if t > 0 else 0.0
+        row["gemm_fraction"] = row["flops"] / t / rate if t > 0 else 0.0
+    report: dict[str, Any] = {
+        "config": cfg.get("name"), "device": str(dev), "amp": amp or "fp32", "threads": torch.get_num_threads(),
+        "gpu": torch.cuda.get_device_name(dev) if dev.type == "cuda" else None,
+        "params": count_parameters(model), "image": list(batch["img"].shape[-2:]),
+        "frames": int(batch["img"].shape[1]), "grid": list(cfg["data"]["grid_size"]),
+        "points": int(batch["points"].shape[0]), "seeds": seeds, "seed_ratio": seed_ratio,
+        "seed_threshold": threshold, "gemm_gflops_per_s": rate / 1e9, "repeats": repeats, "warmup": warmup,
+        "forward": forward, "peak_mem_bytes": peak,
+    }
+    if train:
+        report["train_step"] = bench_train_step(model, cfg, batch, dev, repeats, warmup, rate, amp, progress)
+    return report
+
+
+def bench_train_step(model: torch.nn.Module, cfg: Mapping[str, Any], batch: Mapping[str, Any], dev: torch.device,
+                     repeats: int, warmup: int, rate: float, amp: str | None, progress: bool) -> dict[str, Any]:
+    """Latency (median) and FLOPs of one training step: forward, the six losses, backward, AdamW."""
+    from tqdm import tqdm
+
+    batch = {**batch, **training_targets(cfg, dev)}
+    model.train()
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-4, weight_decay=1e-4)
+    autocast = (torch.autocast(device_type=dev.type, dtype={"bf16": torch.bfloat16, "fp16": torch.float16}[amp])
+                if amp else nullcontext())
+
+    def step() -> None:
+        opt.zero_grad(set_to_none=True)
+        with autocast:
+            out = model(batch)
+            total = sum(model.loss(out, batch).values())
+        total.backward()
+        opt.step()
+
+    flops = count_flops(step)
+    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
+    times = []
+    for i in tqdm(range(warmup + repeats), desc="train step", disable=not progress, dynamic_ncols=True):
+        sync()
+        t = time.perf_counter()
+        step()
+        sync()
+        if i >= warmup:
+            times.append(time.perf_counter() - t)
+    model.eval()
+    t = statistics.median(times)
+    return {"latency_s": t, "latency_min_s": min(times), "flops": flops, "gflops_per_s": flops / t / 1e9,
+            "gemm_fraction": flops / t / rate}
+
+
+def format_report(r: Mapping[str, Any]) -> str:
+    """The report as a markdown table per part (the README's model table comes from it)."""
+    from sgn.engine.common import markdown_table
+
+    p = r["params"]
+    head = (f"{r['config']}: {r['device']}{' ' + r['gpu'] if r['gpu'] else ''}, {r['threads']} thread(s), "
+            f"{r['amp']}, image {r['frames']} x {r['image'][0]}x{r['image'][1]}, grid {'x'.join(map(str, r['grid']))}, "
+            f"{r['points']} points, {r['seeds']} seeds\n"
+            f"parameters: {p['all'] / 1e6:.3f} M all, {p['trainable'] / 1e6:.3f} M trainable, "
+            f"{p['used'] / 1e6:.3f} M used; GEMM rate {r['gemm_gflops_per_s']:.1f} GFLOP/s; "
+            f"peak memory of a forward {r['peak_mem_bytes'] / 2**20:.0f} MiB")
+    f = r["forward"]
+    rows = [["stage", "median s", "GFLOP", "GFLOP/s", "% of GEMM rate"]]
+    for name, s in list(f["stages"].items()) + [("forward", f)] + ([("train step", r["train_step"])]
+                                                                     if "train_step" in r else []):
+        rows.append([name, f"{s['latency_s']:.4f}", f"{s['flops'] / 1e9:.2f}", f"{s['gflops_per_s']:.1f}",
+                     f"{100 * s['gemm_fraction']:.0f}"])
+    return head + "\n\n" + markdown_table(rows)
+
+
+# ----------------------------------------------------------------------------- command line
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, help="YAML config or packaged name (e.g. sgn_l_semantickitti)")
+    parser.add_argument("--threads", type=int, default=None, help="intra-op threads (default: torch's)")
+    parser.add_argument("--train", action="store_true", help="also time one training step")
+    parser.add_argument("--json", default=None, metavar="OUT", help="write the report as JSON here")
+    parser.add_argument("--repeats", type=int, default=3, help="timed forwards (median)")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed forwards first")
+    parser.add_argument("--seed-ratio", type=float, default=0.10, help="share of the feature voxels made seeds")
+    parser.add_argument("--device", default="cpu", help="cpu | cuda")
+    parser.add_argument("--amp", default=None, choices=["bf16", "fp16"], help="autocast dtype (default float32)")
+    parser.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override config values, e.g. data.image_size=[192,640]")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sgn.configs import load_config
+    from sgn.errors import SGNUserError
+
+    if args.repeats < 1 or args.warmup < 0:
+        raise SGNUserError(f"--repeats must be at least 1 and --warmup at least 0 (got {args.repeats}, {args.warmup})")
+    if not 0 < args.seed_ratio <= 1:
+        raise SGNUserError(f"--seed-ratio must be in (0, 1], got {args.seed_ratio}")
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SGNUserError(f"--threads must be at least 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SGNUserError("--device cuda: no CUDA device is visible")
+    cfg = load_config(args.config, args.overrides)
+    report = bench(cfg, args.device, args.repeats, args.warmup, args.seed_ratio, args.train, args.amp,
+                   progress=not args.no_progress)
+    from sgn.sparse import backend_info
+
+    report["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(), "torch": torch.__version__,
+                         "sparse": backend_info(), "load_average": os.getloadavg()}
+    print(format_report(report))
+    if args.json:
+        from sgn.data.io import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(report, indent=2))
+        print(f"\nwritten {args.json}")
+    return 0
