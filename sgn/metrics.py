@@ -10,6 +10,8 @@ counts never drift and two halves of a split merge into exactly the whole
 - Semantic: ``IoU_c = TP_c / (TP_c + FP_c + FN_c + 1e-5)`` (the reference's epsilon);
   ``mIoU`` = mean over the non-empty classes 1..K-1.
 - Voxels with ground truth 255 (ignore / invalid) are excluded from every count.
+- No ranges (``ranges=()``, NYUv2 as MonoScene reports it): one window, the whole volume,
+  under the key ``"all"``.
 - Ranges: the benchmark's 12.8 / 25.6 / 51.2 m windows in front of the car set the
   ground truth to ignore outside ``x < r / s`` and ``|y - Y/2| < r / (2 s)`` (index space),
   s = voxel size; on the SemanticKITTI grid that is SPEC §11's 25.6 m window
@@ -27,6 +29,7 @@ import torch
 IGNORE_INDEX = 255
 DEFAULT_RANGES: tuple[float, ...] = (12.8, 25.6, 51.2)
 SEMANTIC_EPS = 1e-5
+WHOLE_VOLUME = "all"  # the key of the one window of a metric without ranges
 
 
 def range_key(r: float) -> str:
@@ -114,6 +117,7 @@ class SSCMetric:
     def __init__(self, num_classes: int, class_names: Sequence[str] | None = None,
                  grid_size: Sequence[int] = (256, 256, 32), voxel_size: float = 0.2,
                  ranges: Iterable[float] = DEFAULT_RANGES):
+        """``ranges``: metres of the evaluation windows; empty: the whole volume (key ``"all"``)."""
         self.num_classes = int(num_classes)
         self.class_names = list(class_names) if class_names is not None else [str(c) for c in range(num_classes)]
         if len(self.class_names) != self.num_classes:
@@ -121,11 +125,12 @@ class SSCMetric:
         self.grid_size = tuple(int(g) for g in grid_size)
         self.voxel_size = float(voxel_size)
         self.ranges = sorted(float(r) for r in ranges)
-        if not self.ranges:
-            raise ValueError("at least one evaluation range is needed")
-        self.windows = {range_key(r): range_window(self.grid_size, self.voxel_size, r) for r in self.ranges}
+        if self.ranges:
+            self.windows = {range_key(r): range_window(self.grid_size, self.voxel_size, r) for r in self.ranges}
+        else:  # no range split: the whole volume
+            self.windows = {WHOLE_VOLUME: (self.grid_size[0], 0, self.grid_size[1])}
         # The largest range is the headline ("top level") result.
-        self.main_range = range_key(self.ranges[-1])
+        self.main_range = range_key(self.ranges[-1]) if self.ranges else WHOLE_VOLUME
         self.reset()
 
     def reset(self) -> None:
@@ -187,7 +192,7 @@ def format_table(metrics: Mapping[str, Any], title: str | None = None) -> str:
     keys = sorted(ranges, key=lambda k: float(k) if _is_number(k) else math.inf)
     names = list(next(iter(ranges.values()))["per_class_iou"])
     width = max([len(n) for n in names] + [len("precision"), 12])
-    header = f"{'':<{width}}" + "".join(f"{k + ' m':>10}" for k in keys)
+    header = f"{'':<{width}}" + "".join(f"{k + ' m' if _is_number(k) else k:>10}" for k in keys)
     lines = []
     if title:
         lines.append(title)

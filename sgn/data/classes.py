@@ -110,13 +110,17 @@ NYUV2_NAMES: tuple[str, ...] = (
     "empty", "ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furniture", "objects",
 )
 
-# 1:4 voxel counts per class (255 excluded) of the training labels, written by
-# `sgn class-weights --config sgn_tiny_nyuv2` on 400 synthetic training rooms
-# (`sgn make-synthetic --dataset nyuv2 --frames 400 --seed 0`): the paper gives none and the
-# real NYU labels are not in this repository; on the real data run the command and set
-# model.class_weights to what it prints.
-NYUV2_FREQUENCIES: tuple[float, ...] = (0.0,) * 12
-NYUV2_WEIGHTS: tuple[float, ...] = (1.0,) * 12
+# 1:4 voxel counts per class (255 excluded) of the training labels, printed by
+# `sgn class-weights --config sgn_tiny_nyuv2` on the 240 synthetic training rooms of
+# `sgn make-synthetic --dataset nyuv2 --frames 240 --seed 0`: the paper gives no weights and the
+# real NYU labels are not in this repository. On the real data run the same command and set
+# model.class_weights to what it prints. Weights: round(10 / ln(f + 0.001), 3) as for KITTI.
+NYUV2_FREQUENCIES: tuple[float, ...] = (
+    18462410, 1787250, 1543492, 1843896, 137990, 51754, 492370, 209100, 56408, 3370, 524362, 23564,
+)
+NYUV2_WEIGHTS: tuple[float, ...] = (
+    0.598, 0.695, 0.702, 0.693, 0.845, 0.921, 0.763, 0.816, 0.914, 1.231, 0.759, 0.993,
+)
 
 
 @dataclass(frozen=True)

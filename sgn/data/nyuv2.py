@@ -19,7 +19,8 @@ grid) spans ``origin + 0.08 m * [(i, j, k), (i, j, k) + 1]`` in the world, and a
 ``p`` is at ``inv(pose) @ (p + origin)`` in the camera. ``target_1_2`` is the 1:8 grid
 ``[30, 30, 18]``, on which FLoSP lifts the image features. Points: the prepared file if
 ``lidar_dir`` has one, else the depth map (``depth_dir``, else the Kinect PNG) back-projected
-with the NYU intrinsics scaled to the map's size.
+with the NYU intrinsics, one point per pixel of the model's image (``image_size``; the map
+is resized with nearest-neighbour sampling when its size differs).
 """
 
 from __future__ import annotations
@@ -162,6 +163,11 @@ class NYUv2Dataset(SSCDataset):
             raise FileNotFoundError(f"{path}: depth map not found" + (
                 " (data.depth_dir holds NAME.npy in metres or NAME.png in the NYU encoding)" if self.depth_dir else ""))
         depth = read_depth_map(path) if self.depth_dir else read_nyu_depth(path)
+        H, W = self.image_size
+        if depth.shape != (H, W):  # one point per pixel of the model's image (nearest: no mixed depths)
+            import cv2
+
+            depth = cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST)
         return backproject_depth(depth, nyu_intrinsics(depth.shape), vol_to_cam)
 
     def load_targets(self, seq: str, frame_id: str) -> tuple[np.ndarray, np.ndarray]:

@@ -290,7 +290,13 @@ def make_synthetic_nyu(out: str | Path, frames: dict[str, int] | int = 8, seed: 
                 if progress is not None:
                     progress(1)
             scene += 1
-    return nyu_data_config(out)
+    data_cfg = nyu_data_config(out)
+    import yaml
+
+    meta = {"generator": "sgn.data.synthetic_nyu", "seed": int(seed), "preset": preset,
+            "frames": {k: int(v) for k, v in counts.items()}, "data": data_cfg}
+    io.write_text_atomic(out / "synthetic_nyu.yaml", yaml.safe_dump(meta, sort_keys=False))
+    return data_cfg
 
 
 def nyu_data_config(root: str | Path) -> dict[str, Any]:

@@ -25,16 +25,17 @@ import torch
 from sgn.errors import SGNUserError
 from sgn.engine.common import class_table, to_device
 from sgn.engine.distributed import DistInfo, ShardedSampler, all_reduce_metric
-from sgn.metrics import SSCMetric, format_table
+from sgn.metrics import DEFAULT_RANGES, SSCMetric, format_table
 
 log = logging.getLogger(__name__)
 
 
 def make_metric(cfg: Mapping[str, Any]) -> SSCMetric:
+    """The metric of a config: ``data.eval_ranges`` (metres; ``[]`` = the whole volume, NYUv2)."""
     data = cfg["data"]
     table = class_table(data["dataset"])
     return SSCMetric(int(data["num_classes"]), table.names, grid_size=data["grid_size"],
-                     voxel_size=float(data["voxel_size"]))
+                     voxel_size=float(data["voxel_size"]), ranges=data.get("eval_ranges", DEFAULT_RANGES))
 
 
 @torch.no_grad()
@@ -93,7 +94,8 @@ def evaluate_predictions(pred_root: str | Path, data_cfg: Mapping[str, Any], spl
     missing = [p for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"{len(missing)} of {len(paths)} prediction files missing, e.g. {missing[0]}")
-    metric = SSCMetric(table.num_classes, table.names, grid_size=grid, voxel_size=dataset.voxel_size)
+    metric = SSCMetric(table.num_classes, table.names, grid_size=grid, voxel_size=dataset.voxel_size,
+                       ranges=data_cfg.get("eval_ranges", DEFAULT_RANGES))
     items = list(zip(dataset.samples, paths))
     if progress:
         from tqdm import tqdm
@@ -139,7 +141,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictions", default=None, metavar="P",
                         help="evaluate P/sequences/XX/predictions/NNNNNN.label instead of a model")
     parser.add_argument("--data-root", default=None, help="dataset root (overrides data.root)")
-    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360"],
+    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360", "nyuv2"],
                         help="dataset layout for --predictions without --config")
     parser.add_argument("--split", default="val", help="split to evaluate (default: val)")
     parser.add_argument("--out", default=None, help="write the metrics as JSON here")

@@ -76,7 +76,7 @@ _SPLITS = ((lambda v: v is None or (isinstance(v, Mapping) and all(
            "a mapping split -> list of sequence names, or null")
 
 DATA_KEYS: dict[str, tuple[Check, str]] = {
-    "dataset": _choice("semantickitti", "semantic_kitti", "synthetic", "kitti360"),
+    "dataset": _choice("semantickitti", "semantic_kitti", "synthetic", "kitti360", "nyuv2", "nyu"),
     "root": _STR,
     "frames": _list(None, _int(), lambda v: v[0] == 0, " starting with 0 (the current frame)"),
     "grid_size": _list(3, _int(2), lambda v: all(g % 2 == 0 for g in v), ", each even"),
@@ -92,11 +92,15 @@ DATA_KEYS: dict[str, tuple[Check, str]] = {
     "full_projection": _BOOL,
     "crop_points": _BOOL,
     "with_labels": _optional(_BOOL),
+    "eval_ranges": ((lambda v: isinstance(v, (list, tuple)) and all(_is_num(x) and x > 0 for x in v)),
+                    "a list of ranges in metres ([] = the whole volume)"),
 }
 
 # top-level model keys are sgn.models' own list; the nested sections are SGN's defaults
 MODEL_NESTED: dict[str, dict[str, tuple[Check, str]]] = {
-    "backbone": {"depth": _choice(18, 34, 50, 101), "width": _int(1), "out_indices": _list(None, _int(0)),
+    "backbone": {"arch": _choice("resnet", "efficientnet"), "depth": _choice(18, 34, 50, 101), "width": _int(1),
+                 "variant": _choice(*(f"b{i}" for i in range(8))), "width_mult": _num(0, lo_open=True),
+                 "depth_mult": _num(0, lo_open=True), "out_indices": _list(None, _int(0)),
                  "frozen_stages": _int(-1), "pretrained": _optional(_STR)},
     "svpn": {"point_channels": _int(1), "sfe_blocks": _int(1), "guidance_channels": _int(1),
              "scales": _list(None, _int(1))},

@@ -225,7 +225,7 @@ def test_dense_sgm_baseline_runs_and_trains(tiny_cfg):
 @pytest.mark.parametrize("dataset,table", [("semantickitti", "semantickitti"), ("semantic_kitti", "semantickitti"),
                                            ("synthetic", "semantickitti"), ("kitti360", "kitti360"),
                                            ("kitti-360", "kitti360"), ("sscbench-kitti360", "kitti360"),
-                                           ("sscbench_kitti360", "kitti360")])
+                                           ("sscbench_kitti360", "kitti360"), ("nyu", "nyuv2")])
 def test_class_weights_come_from_the_class_table_for_every_dataset_name(tiny_cfg, dataset, table):
     from sgn.data.classes import get_class_table
 
@@ -257,6 +257,6 @@ def test_unknown_dataset_or_class_count_warns_and_uses_uniform_weights(caplog):
     from sgn.models.sgn import default_class_weights
 
     with caplog.at_level("WARNING"):
-        assert default_class_weights("nyuv2", 12) is None
+        assert default_class_weights("nuscenes", 12) is None
         assert default_class_weights("semantickitti", 12) is None
     assert "no class table" in caplog.text and "has 20 classes but num_classes is 12" in caplog.text

@@ -1,4 +1,5 @@
-"""``sgn make-synthetic``: write a synthetic dataset in the SemanticKITTI layout."""
+"""``sgn make-synthetic``: write a synthetic dataset in the SemanticKITTI layout (or, with
+``--dataset nyuv2``, synthetic rooms in the NYUv2 SSC layout: ``OUT/NYUtrain``, ``OUT/NYUtest``)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ log = logging.getLogger("sgn.make_synthetic")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="output root (the dataset goes to OUT/dataset)")
+    parser.add_argument("--dataset", choices=["semantickitti", "nyuv2"], default="semantickitti",
+                        help="nyuv2: indoor rooms as OUT/NYUtrain (--frames) and OUT/NYUtest (--test-frames)")
+    parser.add_argument("--test-frames", type=int, default=None,
+                        help="nyuv2: frames of NYUtest (default: a quarter of --frames, at least 1)")
     parser.add_argument("--sequences", nargs="+", default=["00", "08"],
                         help="sequence ids (official splits: 00-07, 09-10 train, 08 val, 11-21 test without labels)")
     parser.add_argument("--frames", type=int, default=20, help="frames per sequence (a keyframe every --keyframe-every)")
@@ -30,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise ValueError(f"--frames must be >= 1, got {args.frames}")
+    if args.dataset == "nyuv2":
+        return run_nyu(args)
     overrides = {}
     if args.keyframe_every is not None:
         if args.keyframe_every < 1:
@@ -49,4 +56,24 @@ def run(args: argparse.Namespace) -> int:
     dt = time.perf_counter() - t0
     log.info("wrote %d sequence(s) x %d frames to %s in %.1f s (%.2f s/frame); data config: %s",
              len(seqs), args.frames, args.out / "dataset", dt, dt / (len(seqs) * args.frames), args.out / "synthetic.yaml")
+    return 0
+
+
+def run_nyu(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sgn.data.synthetic_nyu import make_synthetic_nyu
+
+    test = args.test_frames if args.test_frames is not None else max(1, args.frames // 4)
+    if test < 0:
+        raise ValueError(f"--test-frames must be >= 0, got {test}")
+    if args.out.exists() and not args.out.is_dir():
+        raise NotADirectoryError(20, "is a file, expected the output folder", str(args.out))
+    t0 = time.perf_counter()
+    counts = {"train": args.frames, "test": test}
+    with tqdm(total=args.frames + test, unit="frame", desc="synthetic rooms") as bar:
+        make_synthetic_nyu(args.out, counts, args.seed, args.preset, progress=bar.update)
+    dt = time.perf_counter() - t0
+    log.info("wrote %d + %d rooms to %s/NYUtrain, NYUtest in %.1f s; data config: %s", args.frames, test, args.out,
+             dt, args.out / "synthetic_nyu.yaml")
     return 0

@@ -17,7 +17,9 @@ log = logging.getLogger("sgn.prepare_labels")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", required=True, type=Path, help="dataset root (SemanticKITTI: the folder holding dataset/)")
-    parser.add_argument("--dataset", choices=["semantickitti", "kitti360"], default="semantickitti")
+    parser.add_argument("--dataset", choices=["semantickitti", "kitti360", "nyuv2"], default="semantickitti",
+                        help="nyuv2: NYUtrain/NYUtest/*.bin -> <root>/preprocess/labels/<split>/<name>_1_1.npy "
+                             "(60x60x36, the 1:4 grid) and _1_2.npy (30x30x18)")
     parser.add_argument("--sequences", nargs="+", default=None, help="only these sequences (default: all found)")
     parser.add_argument("--grid-size", nargs=3, type=int, default=[256, 256, 32], metavar=("X", "Y", "Z"))
     parser.add_argument("--labels-dir", default=None, help="output folder (default: dataset/labels, or preprocess/labels)")
@@ -71,7 +73,42 @@ def _one_file(item: tuple[Path, Path, dict]) -> int:
     return 1
 
 
+def _one_nyu_file(item: tuple[Path, Path, bool]) -> int:
+    """The ``_1_1`` / ``_1_2`` labels of one NYU ``.bin``; 1 if written."""
+    from sgn.data import io
+    from sgn.data.nyu_io import nyu_targets, read_sscnet_bin
+
+    src, out, force = item
+    p11, p12 = out / f"{src.stem}_1_1.npy", out / f"{src.stem}_1_2.npy"
+    if not force and p11.is_file() and p12.is_file():
+        return 0
+    y1, y2 = nyu_targets(read_sscnet_bin(src)[2])
+    io.save_npy(p11, y1)
+    io.save_npy(p12, y2)
+    return 1
+
+
+def run_nyu(args: argparse.Namespace) -> int:
+    from sgn.data.nyuv2 import NYU_SPLITS
+
+    folders = sorted({s for names in NYU_SPLITS.values() for s in names})
+    wanted = args.sequences or folders
+    out_root = args.root / (args.labels_dir or "preprocess/labels")
+    work = []
+    for name in wanted:
+        if not (args.root / name).is_dir():
+            raise FileNotFoundError(f"{args.root / name}: folder not found (expected NYUtrain/ and NYUtest/ under {args.root})")
+        work.extend((src, out_root / name, args.force) for src in sorted((args.root / name).glob("*.bin")))
+    if not work:
+        raise FileNotFoundError(f"{args.root}: no NYU .bin files found in {', '.join(wanted)}")
+    written = sum(map_with_progress(_one_nyu_file, work, args.workers, desc="labels", unit="file"))
+    log.info("labels: %d frame(s) written to %s, %d already done", written, out_root, len(work) - written)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.dataset == "nyuv2":
+        return run_nyu(args)
     grid = tuple(args.grid_size)
     if any(g % 2 for g in grid):
         raise ValueError(f"--grid-size must be even on every axis, got {grid}")
