@@ -31,12 +31,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "predict": ("sgn.engine.predict", "predict a split (benchmark .label files) or your own camera's images (--images)"),
     "render": ("sgn.engine.render", "render voxel volumes (.label / .npy): PNG, 3D viewer (HTML), PLY mesh, video"),
     "bench": ("sgn.engine.bench", "efficiency report of a config: parameters, FLOPs, latency per stage, memory"),
-    "bench": ("sgn.engine.bench", "efficiency report of a config: parameters, FLOPs, latency per stage, memory"),
     "configs": ("sgn.engine.configs", "list the packaged configs; `show NAME` prints one"),
     "verify-data": ("sgn.data.commands.verify", "check a dataset tree before training: what is missing or broken, and the fix"),
     "make-synthetic": ("sgn.data.commands.make_synthetic", "write a synthetic dataset (SemanticKITTI layout, or NYUv2 rooms)"),
-    "class-weights": ("sgn.data.commands.class_weights", "per-class voxel counts of a split's labels and their CE weights"),
     "prepare-labels": ("sgn.data.commands.prepare_labels", "write the preprocessed *_1_1.npy / *_1_2.npy labels"),
+    "class-weights": ("sgn.data.commands.class_weights", "per-class voxel counts of a split's labels and their CE weights"),
     "depth": ("sgn.data.commands.depth", "stereo depth maps and pseudo-lidar point clouds"),
     "convert-checkpoint": ("sgn.models.convert", "convert a reference-implementation checkpoint"),
 }
