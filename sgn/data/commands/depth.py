@@ -5,6 +5,11 @@ StereoSGBM and writes the depth maps; ``--method convert`` takes the depth maps
 already in the depth folder (MobileStereoNet or any other estimator; ``--disparity``
 if they hold disparities). Both then back-project every depth map into the
 pseudo-lidar folder. Existing outputs are skipped unless ``--force``.
+
+``--dataset nyuv2`` (``--method convert`` only): ``<root>/<depth-dir>/NYUtrain|NYUtest/<name>.npy``
+(metres) or ``.png`` (NYU encoding), e.g. Depth Anything's maps, are back-projected with the NYU
+intrinsics (scaled to the map's size) and each frame's pose and voxel origin into
+``<root>/<lidar-dir = pseudo_lidar>/<split>/<name>.bin`` (the volume frame; set ``data.lidar_dir``).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ log = logging.getLogger("sgn.depth")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--root", required=True, type=Path, help="dataset root (SemanticKITTI: the folder holding dataset/)")
-    parser.add_argument("--dataset", choices=["semantickitti", "kitti360"], default="semantickitti")
+    parser.add_argument("--dataset", choices=["semantickitti", "kitti360", "nyuv2"], default="semantickitti")
     parser.add_argument("--method", choices=["sgbm", "convert"], default="sgbm")
     parser.add_argument("--sequences", nargs="+", default=None, help="only these sequences (default: all found)")
     parser.add_argument("--depth-dir", default=None, help="depth folder (default: the dataset's msnet3d depth folder)")
@@ -117,7 +122,51 @@ def _one_frame(item: tuple[dict, Path, dict]) -> int:
     return 1
 
 
+def _one_nyu_frame(item: tuple[Path, Path, Path, bool]) -> int:
+    """Volume-frame points of one NYU depth map; 1 if written."""
+    from sgn.data import io
+    from sgn.data.nyu_io import nyu_intrinsics, read_depth_map, read_sscnet_header
+    from sgn.data.nyuv2 import backproject_depth, volume_to_camera
+
+    src, bin_path, out, force = item
+    if not force and out.is_file():
+        return 0
+    if not bin_path.is_file():
+        raise FileNotFoundError(f"{bin_path}: the .bin of depth map {src} not found (it holds the pose and origin)")
+    depth = read_depth_map(src)
+    origin, pose = read_sscnet_header(bin_path)
+    io.write_points(out, backproject_depth(depth, nyu_intrinsics(depth.shape), volume_to_camera(origin, pose)))
+    return 1
+
+
+def run_nyu(args: argparse.Namespace) -> int:
+    from sgn.data.nyuv2 import NYU_SPLITS
+
+    if args.method != "convert":
+        raise ValueError("--dataset nyuv2 has no stereo pair: use --method convert with --depth-dir (your depth maps)")
+    if not args.depth_dir:
+        raise ValueError("--dataset nyuv2 --method convert needs --depth-dir (the folder of NAME.npy / NAME.png maps)")
+    lidar = args.lidar_dir or "pseudo_lidar"
+    work = []
+    for split in sorted({s for names in NYU_SPLITS.values() for s in names}):
+        folder = args.root / args.depth_dir / split
+        if not folder.is_dir():
+            log.warning("skipping %s: %s not found", split, folder)
+            continue
+        maps = {p.stem: p for p in sorted(folder.glob("*.png"))}
+        maps.update({p.stem: p for p in sorted(folder.glob("*.npy"))})  # .npy wins over a .png of the same name
+        work.extend((p, args.root / split / f"{name}.bin", args.root / lidar / split / f"{name}.bin", args.force)
+                    for name, p in sorted(maps.items()))
+    if not work:
+        raise FileNotFoundError(f"{args.root / args.depth_dir}: no NYUtrain/ or NYUtest/ depth maps (.npy / .png) found")
+    done = sum(map_with_progress(_one_nyu_frame, work, args.workers, desc="depth (convert)"))
+    log.info("depth: %d frame(s) written to %s, %d already done", done, args.root / lidar, len(work) - done)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.dataset == "nyuv2":
+        return run_nyu(args)
     work = []
     for job in sequence_jobs(args):
         folder = job["left"] if args.method == "sgbm" else job["depth_dir"]
