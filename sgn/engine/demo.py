@@ -7,6 +7,9 @@
 4. writes benchmark ``.label`` predictions for them and a render of one scene next
    to its ground truth;
 5. says where everything is and which ``sgn`` commands repeat each step.
+
+``--dataset nyuv2`` does the same indoors: synthetic rooms in the NYUv2 SSC layout (NYUtrain,
+held-out NYUtest), their 1:4 label cache, and the packaged ``sgn_tiny_nyuv2``.
 """
 
 from __future__ import annotations
@@ -34,6 +37,26 @@ BUDGETS: dict[str, tuple[str, int, int, int]] = {
 # lr 5e-3 beat 1e-3 and 3e-3 on the held-out frames (IoU 65.5 / mIoU 9.7 vs 51.3 / 1.7 and
 # 64.8 / 5.1); 1e-2 was unstable when overfitting two frames.
 DEMO_TRAIN = {"batch_size": 1, "lr": 5.0e-3, "warmup_iters": 10, "val_every": 0, "num_workers": 0}
+# NYUv2: (preset, train rooms, held-out rooms, epochs); lr 2e-3 (not tuned)
+NYU_BUDGETS: dict[str, tuple[str, int, int, int]] = {"default": ("small", 60, 12, 4), "quick": ("tiny", 2, 1, 1)}
+NYU_DEMO_TRAIN = {**DEMO_TRAIN, "lr": 2.0e-3}
+NYU_CONFIG = "sgn_tiny_nyuv2"
+
+
+def _make_nyu_data(root: Path, preset: str, train_frames: int, val_frames: int, seed: int) -> None:
+    """Synthetic rooms and their label cache (``sgn make-synthetic`` + ``prepare-labels --dataset nyuv2``)."""
+    from tqdm import tqdm
+
+    from sgn.data.commands.prepare_labels import _one_nyu_file
+    from sgn.data.synthetic_nyu import make_synthetic_nyu
+
+    with tqdm(total=2 * (train_frames + val_frames), desc="synthetic rooms + labels", unit="step",
+              dynamic_ncols=True) as bar:
+        make_synthetic_nyu(root, {"train": train_frames, "test": val_frames}, seed, preset, progress=bar.update)
+        for split in ("NYUtrain", "NYUtest"):
+            for src in sorted((root / split).glob("*.bin")):
+                _one_nyu_file((src, root / "preprocess" / "labels" / split, True))
+                bar.update(1)
 
 
 def _make_data(root: Path, preset: str, train_frames: int, val_frames: int, seed: int) -> None:
@@ -50,8 +73,8 @@ def _make_data(root: Path, preset: str, train_frames: int, val_frames: int, seed
 
 
 def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path | None = None,
-         epochs: int | None = None, device: str = "cpu", seed: int = 0) -> dict[str, Any]:
-    """Run the demo into ``out``; returns paths and metrics."""
+         epochs: int | None = None, device: str = "cpu", seed: int = 0, dataset: str = "semantickitti") -> dict[str, Any]:
+    """Run the demo into ``out`` (``dataset``: ``semantickitti`` or ``nyuv2``); returns paths and metrics."""
     from sgn.data import build_dataset, synthetic_data_config
     from sgn.configs import load_config
     from sgn.engine.common import prepare_config
@@ -64,13 +87,16 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     t0 = time.time()
     from sgn.configs import resolve_config
 
+    nyu = dataset in ("nyuv2", "nyu")
+    if not nyu and dataset not in ("semantickitti", "synthetic"):
+        raise SGNUserError(f"demo --dataset must be semantickitti or nyuv2, got {dataset!r}")
     try:
-        config_path = resolve_config(config or DEFAULT_CONFIG)
+        config_path = resolve_config(config or (NYU_CONFIG if nyu else DEFAULT_CONFIG))
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"demo {exc}") from None
     out = Path(out)
-    preset, train_frames, val_frames, default_epochs = BUDGETS["quick" if quick else "default"]
-    data_root = out / "data"
+    preset, train_frames, val_frames, default_epochs = (NYU_BUDGETS if nyu else BUDGETS)["quick" if quick else "default"]
+    data_root = out / ("data_nyuv2" if nyu else "data")
     stamp = {"preset": preset, "train_frames": train_frames, "val_frames": val_frames, "seed": seed}
     stamp_file = data_root / "demo.yaml"
     if not (stamp_file.is_file() and yaml.safe_load(stamp_file.read_text()) == stamp):
@@ -79,7 +105,7 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
             import shutil
 
             shutil.rmtree(data_root)
-        _make_data(data_root, preset, train_frames, val_frames, seed)
+        (_make_nyu_data if nyu else _make_data)(data_root, preset, train_frames, val_frames, seed)
         stamp_file.write_text(yaml.safe_dump(stamp))
     else:
         print(f"[1/4] reusing the synthetic data in {data_root}")
@@ -88,12 +114,16 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     cfg = load_config(config_path)
     cfg["name"] = f"{cfg.get('name', 'sgn_tiny')}_demo"
     frames = cfg.get("data", {}).get("frames", [0])
-    cfg["data"] = synthetic_data_config(data_root, preset, frames=frames)
-    cfg["data"]["splits"] = {"train": ["00"], "val": ["08"]}
-    cfg.setdefault("train", {}).update(DEMO_TRAIN, epochs=int(epochs or default_epochs), seed=seed)
+    if nyu:  # the config's geometry, the rooms' root; NYU's val split is NYUtest
+        cfg["data"]["root"] = str(data_root)
+    else:
+        cfg["data"] = synthetic_data_config(data_root, preset, frames=frames)
+        cfg["data"]["splits"] = {"train": ["00"], "val": ["08"]}
+    cfg.setdefault("train", {}).update(NYU_DEMO_TRAIN if nyu else DEMO_TRAIN, epochs=int(epochs or default_epochs),
+                                       seed=seed)
     cfg = prepare_config(cfg, sections=("data", "model", "train"))
     work_dir = out / "work_dir"
-    config_file = out / "sgn_tiny_demo.yaml"
+    config_file = out / ("sgn_tiny_nyuv2_demo.yaml" if nyu else "sgn_tiny_demo.yaml")
     out.mkdir(parents=True, exist_ok=True)
     config_file.write_text(yaml.safe_dump(cfg, sort_keys=False))
 
@@ -104,7 +134,7 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     t_train = time.time() - t1
     checkpoint = work_dir / "last.pth"
 
-    print("[3/4] evaluating on the held-out synthetic frames (sequence 08)")
+    print("[3/4] evaluating on the held-out synthetic " + ("rooms (NYUtest)" if nyu else "frames (sequence 08)"))
     info = init_distributed(device)
     val_set = build_dataset(cfg["data"], "val")
     model = load_trained_model(cfg, checkpoint, info.device)
@@ -134,7 +164,8 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     print(f"  sgn eval --config {config_file} --checkpoint {checkpoint}")
     print(f"  sgn eval --data-root {data_root} --predictions {pred_dir} --config {config_file}")
     grid = " ".join(str(g) for g in cfg["data"]["grid_size"])
-    print(f"  sgn render {prediction_path(pred_dir, seq, fid)} --grid-size {grid} --out scene.png")
+    print(f"  sgn render {prediction_path(pred_dir, seq, fid)} --grid-size {grid}"
+          + (" --dataset nyuv2" if nyu else "") + " --out scene.png")
     return {"metrics": metrics, "table": table, "seconds": total, "train_seconds": t_train,
             "iterations": summary["global_iter"], "checkpoint": checkpoint, "metrics_file": metrics_file,
             "predictions": pred_dir, "render": render, "config": config_file, "data_root": data_root}
@@ -149,10 +180,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: 15, quick: 2)")
     parser.add_argument("--device", default="cpu", help="cpu (default) | cuda | auto")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "nyuv2"],
+                        help="nyuv2: synthetic indoor rooms and sgn_tiny_nyuv2 (default: driving scenes, sgn_tiny)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.epochs is not None and args.epochs < 1:
         raise SGNUserError("--epochs must be at least 1")
-    demo(args.out, quick=args.quick, config=args.config, epochs=args.epochs, device=args.device, seed=args.seed)
+    demo(args.out, quick=args.quick, config=args.config, epochs=args.epochs, device=args.device, seed=args.seed,
+         dataset=args.dataset)
     return 0

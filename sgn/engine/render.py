@@ -366,7 +366,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video", default=None, metavar="OUT.mp4", help="a video of the inputs in order "
                         "(a sequence's predictions), one frame each")
     parser.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
-    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360"],
+    parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "kitti360", "nyuv2"],
                         help="class table for colours and the raw-id map (default: semantickitti)")
     parser.add_argument("--grid-size", nargs=3, type=int, default=None, metavar=("X", "Y", "Z"),
                         help="grid of .label files (default 256 256 32)")
