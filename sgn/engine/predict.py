@@ -78,20 +78,25 @@ def predict(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, out: str | 
             if render < 0 or rendered < render:
                 render_volumes(volumes, table.colors, table.names, Path(out) / "renders" / f"{name}.png")
             if html < 0 or rendered < html:
-                write_html(Path(out) / "renders" / f"{name}.html", volumes, cfg, dataset, meta["sequence"], table)
+                write_html(Path(out) / "renders" / f"{name}.html", volumes, cfg, dataset, meta["sequence"], table,
+                           meta.get("frame_id"))
             rendered += 1
     return written
 
 
-def write_html(path: Path, volumes, cfg: Mapping[str, Any], dataset, sequence: str, table) -> Path:
+def write_html(path: Path, volumes, cfg: Mapping[str, Any], dataset, sequence: str, table,
+               frame_id: str | None = None) -> Path:
     """The 3D viewer of a prediction (and its ground truth), with the sample's camera frustum."""
     from sgn.data.camera import frustum_corners
     from sgn.engine.viewer import write_viewer
 
     data = cfg["data"]
     info = dataset._seq_info[sequence]
-    proj = info["P2"]
-    frustum = frustum_corners(proj, info["Tr"], dataset.image_size,
+    proj, Tr = info["P2"], info["Tr"]
+    if hasattr(dataset, "camera") and frame_id is not None:  # a camera per frame (NYUv2)
+        K, Tr = dataset.camera(sequence, frame_id)
+        proj = np.concatenate([K, np.zeros((3, 1))], 1)
+    frustum = frustum_corners(proj, Tr, dataset.image_size,
                               depth=0.4 * float(data["voxel_size"]) * int(data["grid_size"][0]))
     return write_viewer(path, volumes, table.names, table.colors, float(data["voxel_size"]),
                         data.get("origin", (0.0, -25.6, -2.0)), frustum)
