@@ -76,6 +76,13 @@ class _Room:
         self.hi.append(np.asarray(hi, float))
         self.cls.append(int(cls))
 
+    def add_on_legs(self, x: float, y: float, w: float, d: float, floor: float, top: float, leg: float,
+                    cls: int) -> None:
+        """A 5 cm slab ``w x d`` at height ``top`` on four ``leg x leg`` legs in its corners (tables, chairs)."""
+        self.add((x, y, top - 0.05), (x + w, y + d, top), cls)
+        for lx, ly in ((x, y), (x + w - leg, y), (x, y + d - leg), (x + w - leg, y + d - leg)):
+            self.add((lx, ly, floor), (lx + leg, ly + leg, top - 0.05), cls)
+
     def free(self, x0: float, y0: float, x1: float, y1: float, margin: float = 0.05) -> bool:
         return all(x1 + margin <= a or b + margin <= x0 or y1 + margin <= c or d + margin <= y0
                    for a, c, b, d in self.footprints)
@@ -165,9 +172,7 @@ def make_room(rng: np.random.Generator, preset: RoomPreset) -> tuple[_Room, dict
         if spot:
             x, y = spot
             th = fz + rng.uniform(0.68, 0.76)
-            r.add((x, y, th - 0.05), (x + tw, y + td, th), 8)
-            for lx, ly in ((x, y), (x + tw - 0.06, y), (x, y + td - 0.06), (x + tw - 0.06, y + td - 0.06)):
-                r.add((lx, ly, fz), (lx + 0.06, ly + 0.06, th - 0.05), 8)
+            r.add_on_legs(x, y, tw, td, fz, th, 0.06, 8)
             table = (x, y, tw, td, th)
     for _ in range(rng.integers(0, preset.max_chairs + 1)):  # chairs: seat, legs, back
         s = rng.uniform(0.42, 0.5)
@@ -175,9 +180,7 @@ def make_room(rng: np.random.Generator, preset: RoomPreset) -> tuple[_Room, dict
         if spot:
             x, y = spot
             sh = fz + rng.uniform(0.42, 0.48)
-            r.add((x, y, sh - 0.05), (x + s, y + s, sh), 5)
-            for lx, ly in ((x, y), (x + s - 0.05, y), (x, y + s - 0.05), (x + s - 0.05, y + s - 0.05)):
-                r.add((lx, ly, fz), (lx + 0.05, ly + 0.05, sh - 0.05), 5)
+            r.add_on_legs(x, y, s, s, fz, sh, 0.05, 5)
             r.add((x, y + s - 0.06, sh), (x + s, y + s, sh + rng.uniform(0.4, 0.5)), 5)
     for _ in range(rng.integers(0, preset.max_objects + 1)):  # small objects on the table or the floor
         w, d, hh = rng.uniform(0.1, 0.35), rng.uniform(0.1, 0.35), rng.uniform(0.08, 0.4)
