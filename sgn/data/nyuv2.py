@@ -119,9 +119,9 @@ class NYUv2Dataset(SSCDataset):
         """The depth map of a frame: the user's (``depth_dir``; ``.npy`` else ``.png``) or the Kinect PNG."""
         if not self.depth_dir:
             return self._seq_dir(seq) / f"{name}.png"
-        base = self.root / self.depth_dir / seq / name
-        npy = base.with_name(name + ".npy")
-        return npy if npy.is_file() or not base.with_name(name + ".png").is_file() else base.with_name(name + ".png")
+        folder = self.root / self.depth_dir / seq
+        npy, png = folder / f"{name}.npy", folder / f"{name}.png"
+        return png if png.is_file() and not npy.is_file() else npy
 
     def _label_npy_path(self, seq: str, frame_id: str, scale: str) -> Path:
         return self.root / self.labels_dir / seq / f"{frame_id}_{scale}.npy"
