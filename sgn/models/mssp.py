@@ -57,11 +57,21 @@ class MPAC(nn.Module):
         y = x
         for group, convs, axis in self._stages():
             weight, bias = self._fused(convs, axis)
-            padding = [0, 0, 0]
-            padding[axis - 2] = max(self.kernels) // 2
-            out = F.conv3d(y, weight, bias, 1, padding).view(B, n, self.channels, X, Y, Z)
-            y = (w[:, group] * F.relu(out)).sum(1)
-        return F.relu(y + x)
+            p = max(self.kernels) // 2
+            if axis == 2:
+                # (k,1,1) along X: torch's CPU conv3d takes its slow unfold path for this shape (9 GFLOP/s
+                # against 20+ for the other two axes); the same conv as a 2D (k,1) conv over [X, Y*Z] is fast
+                out = F.conv2d(y.reshape(B, -1, X, Y * Z), weight.flatten(3), bias, 1, (p, 0))
+            else:
+                out = F.conv3d(y, weight, bias, 1, (0, p, 0) if axis == 3 else (0, 0, p))
+            # sum_i w_i * relu(out_i), in place: one pass per kernel instead of a broadcast product
+            # of all n and a reduction over it (the elementwise work was 40 % of MPAC's time)
+            out = out.view(B, n, self.channels, X, Y, Z).relu_()
+            wg = w[:, group]
+            y = out[:, 0] * wg[:, 0]
+            for i in range(1, n):
+                y = y.addcmul_(out[:, i], wg[:, i])
+        return (y + x).relu_()
 
 
 class ASPP(nn.Module):

@@ -66,7 +66,8 @@ class SGN(nn.Module):
         self.stage_timer = None  # optional callable name -> context manager (benchmarks)
         if C % 4:
             raise ValueError(f"embed_dims must be divisible by 4 (MSSP works at C/2, its ASPP at C/4), got {C}")
-        self.image_encoder = build_image_encoder(backbone, C)
+        # channels-last 2D convs: 1.5-1.7x faster encoder on CPU (oneDNN), the layout tensor cores want on GPUs
+        self.image_encoder = build_image_encoder(backbone, C).to(memory_format=torch.channels_last)
         self.flosp = FLoSP(self.image_encoder.stride)
         self.bottleneck = nn.Conv3d(C, C, 3, padding=1)
         self.geometry_head = GeometryHead(C, geo_head_depth)
@@ -124,7 +125,7 @@ class SGN(nn.Module):
     def encode_images(self, img: torch.Tensor) -> torch.Tensor:
         """img [B, T, 3, H, W] -> [B, T, C, Hf, Wf] (all frames in one encoder batch)."""
         B, T = img.shape[:2]
-        f = self.image_encoder(img.flatten(0, 1))
+        f = self.image_encoder(img.flatten(0, 1).contiguous(memory_format=torch.channels_last)).contiguous()
         return f.view(B, T, *f.shape[1:])
 
     def select_seeds(self, occ_logits: torch.Tensor) -> torch.Tensor:
