@@ -74,6 +74,7 @@ class NYUv2Dataset(SSCDataset):
     default_depth_dir = ""  # "": the Kinect depth beside the images
     default_lidar_dir = ""  # "": no prepared points, back-project the depth on the fly
     default_labels_dir = "preprocess/labels"
+    eval_ranges: tuple[float, ...] = ()  # the metric's default: the whole volume, no range split (MonoScene)
 
     def __init__(self, root: str | Path, split: str = "train", **kwargs: Any) -> None:
         kwargs.setdefault("grid_size", (60, 60, 36))

@@ -30,12 +30,18 @@ from sgn.metrics import DEFAULT_RANGES, SSCMetric, format_table
 log = logging.getLogger(__name__)
 
 
-def make_metric(cfg: Mapping[str, Any]) -> SSCMetric:
-    """The metric of a config: ``data.eval_ranges`` (metres; ``[]`` = the whole volume, NYUv2)."""
+def eval_ranges(data_cfg: Mapping[str, Any], dataset=None) -> Any:
+    """``data.eval_ranges`` (metres; ``[]`` = the whole volume), else the dataset's own
+    (NYUv2: the whole volume), else the SemanticKITTI benchmark's three ranges."""
+    return data_cfg.get("eval_ranges", getattr(dataset, "eval_ranges", DEFAULT_RANGES))
+
+
+def make_metric(cfg: Mapping[str, Any], dataset=None) -> SSCMetric:
+    """The metric of a config (and its dataset): ranges from :func:`eval_ranges`."""
     data = cfg["data"]
     table = class_table(data["dataset"])
     return SSCMetric(int(data["num_classes"]), table.names, grid_size=data["grid_size"],
-                     voxel_size=float(data["voxel_size"]), ranges=data.get("eval_ranges", DEFAULT_RANGES))
+                     voxel_size=float(data["voxel_size"]), ranges=eval_ranges(data, dataset))
 
 
 @torch.no_grad()
@@ -51,7 +57,7 @@ def evaluate_model(model: torch.nn.Module, cfg: Mapping[str, Any], dataset, info
         raise SGNUserError(f"split {getattr(dataset, 'split', '?')!r} has no labels to evaluate against")
     was_training = model.training
     model.eval()
-    metric = make_metric(cfg)
+    metric = make_metric(cfg, dataset)
     sampler = ShardedSampler(len(dataset), info.rank, info.world_size, shuffle=False, pad=False)
     loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers,
                         collate_fn=collate)
@@ -95,7 +101,7 @@ def evaluate_predictions(pred_root: str | Path, data_cfg: Mapping[str, Any], spl
     if missing:
         raise FileNotFoundError(f"{len(missing)} of {len(paths)} prediction files missing, e.g. {missing[0]}")
     metric = SSCMetric(table.num_classes, table.names, grid_size=grid, voxel_size=dataset.voxel_size,
-                       ranges=data_cfg.get("eval_ranges", DEFAULT_RANGES))
+                       ranges=eval_ranges(data_cfg, dataset))
     items = list(zip(dataset.samples, paths))
     if progress:
         from tqdm import tqdm

@@ -54,6 +54,7 @@ def test_tiny_nyu_config_trains_a_step_and_evaluates(tmp_path):
     total.backward()
     assert model.image_encoder.backbone.blocks[2][0].conv_pwl.weight.grad is not None
     opt.step()
+    del cfg["data"]["eval_ranges"]  # the dataset's default is the whole volume too
     metrics = evaluate_model(model, cfg, build_dataset(cfg["data"], "test"), DistInfo(), progress=False)
     assert metrics["range"] == "all" and list(metrics["ranges"]) == ["all"] and metrics["num_samples"] == 1
     assert list(metrics["per_class_iou"]) == ["ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table",
