@@ -111,3 +111,20 @@ def test_bad_settings_and_missing_files_are_named(rooms, tmp_path):
     ds = build_dataset(_data(rooms, depth_dir="nowhere"), "train")
     with pytest.raises(FileNotFoundError, match=r"nowhere/NYUtrain/NYU0001_0000\.npy: depth map not found"):
         ds[0]
+
+
+def test_class_weights_command_counts_the_training_labels(rooms, capsys, tmp_path):
+    import yaml
+
+    from sgn.data.classes import class_weights_from_frequencies
+
+    out = tmp_path / "weights.yaml"
+    assert main(["class-weights", "--config", "sgn_tiny_nyuv2", "--data-root", str(rooms), "--out", str(out)]) == 0
+    got = yaml.safe_load(capsys.readouterr().out)
+    assert got == yaml.safe_load(out.read_text())
+    want = np.zeros(12, np.int64)
+    for name in ("NYU0001_0000", "NYU0002_0000"):
+        y = nyu_targets(read_sscnet_bin(rooms / "NYUtrain" / f"{name}.bin")[2])[0]
+        want += np.bincount(y[y != 255].reshape(-1), minlength=12)
+    assert list(got["frequencies"].values()) == want.tolist() and list(got["frequencies"])[0] == "empty"
+    assert got["model"]["class_weights"] == class_weights_from_frequencies(want).tolist()

@@ -56,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
     counts = class_frequencies(data, args.split)
     names = get_class_table(data["dataset"]).names
     weights = class_weights_from_frequencies(counts)
+    absent = [n for n, c in zip(names, counts) if c == 0]
+    if absent:  # 10 / ln(0.001) < 0: such a weight would reward mistakes
+        log.warning("no %s voxels of %s in split %s: their weights are negative; set them by hand",
+                    data["dataset"], ", ".join(absent), args.split)
     text = yaml.safe_dump({"dataset": data["dataset"], "split": args.split,
                            "frequencies": {n: int(c) for n, c in zip(names, counts)},
                            "model": {"class_weights": [float(w) for w in weights]}}, sort_keys=False)
