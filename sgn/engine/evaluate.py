@@ -160,7 +160,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sgn.engine.common import load_config, prepare_config
+    from sgn.configs import load_config
+    from sgn.engine.common import prepare_config
     from sgn.engine.distributed import cleanup_distributed, init_distributed
 
     from sgn.data.io import check_output_path

@@ -216,13 +216,6 @@ def _validate(cfg: Mapping[str, Any]) -> None:
             _check_section(model[sub], schema, f"model.{sub}.")
 
 
-def check_override_key(key: str) -> None:
-    """``--set KEY=VALUE``: KEY must be a dotted name (``train.epochs``), not empty."""
-    parts = key.split(".")
-    if not key or any(not p.strip() for p in parts):
-        raise SGNUserError(f"override key {key!r} is not a dotted config key (e.g. train.epochs)")
-
-
 # ------------------------------------------------------------------- comparing configs
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
