@@ -207,14 +207,27 @@ NYUV2 = ClassTable(
 )
 
 _TABLES = {"semantickitti": SEMANTIC_KITTI, "kitti360": KITTI360, "nyuv2": NYUV2}
-_ALIASES = {"semantic_kitti": "semantickitti", "synthetic": "semantickitti", "kitti-360": "kitti360",
-            "sscbench-kitti360": "kitti360", "sscbench_kitti360": "kitti360", "nyu": "nyuv2"}
+# The one list of the other names a config may give a dataset (``data.dataset``); the synthetic
+# driving scenes use the SemanticKITTI layout and table. Case does not matter.
+DATASET_ALIASES = {"semantic_kitti": "semantickitti", "synthetic": "semantickitti", "kitti-360": "kitti360",
+                   "sscbench-kitti360": "kitti360", "sscbench_kitti360": "kitti360", "nyu": "nyuv2"}
+
+
+def canonical_dataset(name: str) -> str:
+    """The canonical name of a dataset name or alias (lower case; ``synthetic`` -> ``semantickitti``);
+    an unknown name comes back lower-cased, for the caller to refuse with its own context."""
+    key = str(name).lower()
+    return DATASET_ALIASES.get(key, key)
+
+
+def dataset_names() -> list[str]:
+    """Every name a config may give, canonical names and aliases, sorted."""
+    return sorted(set(_TABLES) | set(DATASET_ALIASES))
 
 
 def get_class_table(dataset: str) -> ClassTable:
-    """Class table by dataset name (``semantickitti`` / ``kitti360`` / ``nyuv2``; ``synthetic`` and ``nyu`` are aliases)."""
-    key = str(dataset).lower()
-    key = _ALIASES.get(key, key)
+    """Class table by dataset name (``semantickitti`` / ``kitti360`` / ``nyuv2``, or an alias)."""
+    key = canonical_dataset(dataset)
     if key not in _TABLES:
         raise ValueError(f"unknown dataset {dataset!r}; expected one of {sorted(_TABLES)}")
     return _TABLES[key]

@@ -59,7 +59,7 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, vol_to_cam: np.ndarray) 
     return affine(cam, cam_to_vol[:3, :3], cam_to_vol[:3, 3]).astype(np.float32)
 
 
-@register_dataset("nyuv2", "nyu")
+@register_dataset("nyuv2")  # and its alias nyu
 class NYUv2Dataset(SSCDataset):
     """NYUv2 SSC samples with the batch keys of :class:`sgn.data.dataset.SSCDataset` (one frame).
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable, TypeVar
 
+from sgn.data.classes import DATASET_ALIASES, canonical_dataset
+
 T = TypeVar("T")
 
 # the modules whose classes register themselves; imported by ``build_dataset``
@@ -28,11 +30,12 @@ _CFG_KEYS = (
 
 def register_dataset(*names: str) -> Callable[[T], T]:
     """Class decorator: ``build_dataset`` builds the class for ``data.dataset`` = any of
-    ``names`` (lower case). A name registered twice by two classes is an error."""
+    ``names`` or their aliases (``sgn.data.classes.DATASET_ALIASES``, the one list of them).
+    A name registered twice by two classes is an error."""
 
     def deco(cls: T) -> T:
         for name in names:
-            key = name.lower()
+            key = canonical_dataset(name)
             if key in _DATASETS and _DATASETS[key] is not cls:
                 raise ValueError(f"dataset name {key!r} is registered twice: "
                                  f"{_DATASETS[key].__name__} and {cls.__name__}")  # type: ignore[attr-defined]
@@ -43,17 +46,17 @@ def register_dataset(*names: str) -> Callable[[T], T]:
 
 
 def dataset_names() -> list[str]:
-    """Every name ``data.dataset`` accepts, sorted."""
+    """Every name ``data.dataset`` accepts (registered names and their aliases), sorted."""
     _import_builtins()
-    return sorted(_DATASETS)
+    return sorted(set(_DATASETS) | {a for a, c in DATASET_ALIASES.items() if c in _DATASETS})
 
 
 def dataset_class(name: str) -> type:
-    """The dataset class registered for ``name`` (case-insensitive)."""
+    """The dataset class registered for ``name`` or its alias (case-insensitive)."""
     _import_builtins()
-    key = str(name).lower()
+    key = canonical_dataset(name)
     if key not in _DATASETS:
-        raise ValueError(f"data.dataset = {key!r}; expected one of {', '.join(sorted(_DATASETS))}")
+        raise ValueError(f"data.dataset = {str(name).lower()!r}; expected one of {', '.join(dataset_names())}")
     return _DATASETS[key]
 
 

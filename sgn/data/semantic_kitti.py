@@ -42,7 +42,7 @@ def semantic_kitti_base(root: str | Path) -> Path:
     return root / "dataset"
 
 
-@register_dataset("semantickitti", "semantic_kitti", "synthetic")
+@register_dataset("semantickitti")  # and its aliases: synthetic, semantic_kitti
 class SemanticKITTIDataset(SSCDataset):
     """SemanticKITTI SSC samples; see :class:`sgn.data.dataset.SSCDataset` for the arguments."""
 

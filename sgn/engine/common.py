@@ -13,6 +13,7 @@ import torch
 import yaml
 
 from sgn.configs import get_key, set_key
+from sgn.data.classes import canonical_dataset
 from sgn.errors import SGNUserError
 
 REQUIRED_KEYS: dict[str, tuple[str, ...]] = {
@@ -61,14 +62,13 @@ def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
 GEOMETRY_KEYS = ("model", "data.dataset", "data.num_classes", "data.grid_size", "data.voxel_size", "data.origin",
                  "data.image_size", "data.frames", "data.full_projection")
 GEOMETRY_FREE = ("model.backbone.pretrained", "model.check_inputs", "model.class_weights")
-_DATASET_ALIASES = {"synthetic": "semantickitti", "semantic_kitti": "semantickitti"}
 
 
 def _canonical(cfg: Mapping[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(dict(cfg))
     data = out.get("data")
     if isinstance(data, dict) and isinstance(data.get("dataset"), str):
-        data["dataset"] = _DATASET_ALIASES.get(data["dataset"].lower(), data["dataset"].lower())
+        data["dataset"] = canonical_dataset(data["dataset"])
     return out
 
 

@@ -13,6 +13,7 @@ import difflib
 import math
 from typing import Any, Callable, Iterable, Mapping
 
+from sgn.data.classes import dataset_names
 from sgn.errors import SGNUserError
 
 Check = Callable[[Any], bool]
@@ -76,7 +77,8 @@ _SPLITS = ((lambda v: v is None or (isinstance(v, Mapping) and all(
            "a mapping split -> list of sequence names, or null")
 
 DATA_KEYS: dict[str, tuple[Check, str]] = {
-    "dataset": _choice("semantickitti", "semantic_kitti", "synthetic", "kitti360", "nyuv2", "nyu"),
+    "dataset": ((lambda v: isinstance(v, str) and v.lower() in dataset_names()),
+                "one of " + ", ".join(dataset_names()) + " (sgn.data.classes.DATASET_ALIASES)"),
     "root": _STR,
     "frames": _list(None, _int(), lambda v: v[0] == 0, " starting with 0 (the current frame)"),
     "grid_size": _list(3, _int(2), lambda v: all(g % 2 == 0 for g in v), ", each even"),

@@ -357,7 +357,9 @@ def run(args: argparse.Namespace) -> int:
     if "root" not in data:
         raise SGNUserError("the config names no data.root; pass --data-root")
     name = str(data.get("dataset", "semantickitti")).lower()
-    dataset = {"synthetic": "semantickitti", "semantic_kitti": "semantickitti"}.get(name, name)
+    from sgn.data.classes import canonical_dataset
+
+    dataset = canonical_dataset(name)
     if dataset not in ("semantickitti", "kitti360"):
         raise SGNUserError(f"data.dataset = {name!r}; expected semantickitti, synthetic or kitti360")
     official = KITTI360_SPLITS if dataset == "kitti360" else SEMANTIC_KITTI_SPLITS
