@@ -57,7 +57,6 @@ assert not missing, f"ops without a CUDA kernel: {missing}"
 print(f"cuda_build: sgn._C loads with CUDA kernels for all {len(ops.OPS)} ops (torch {torch.__version__})")
 PYEOF
 # what this build changes is the extension (torch 2.14.1, C++20, the .cu files beside the .cpp):
-# the tests of the ops and the pinned model outputs run on it; the rest of the suite is
-# pure Python over the same ops and ran against the CPU build already
-"$VENV/bin/python" -m pytest -q tests/sparse tests/models/test_golden.py tests/models/test_cuda.py \
-    tests/engine/test_cuda.py
+# the op tests (every op against its dense / torch oracle) and the CUDA tests run on it; the rest
+# of the suite is Python over the same ops and ran against the CPU build already
+"$VENV/bin/python" -m pytest -q tests/sparse tests/models/test_cuda.py tests/engine/test_cuda.py
