@@ -79,6 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = rest[0]
     module_name, help_text = COMMANDS[name]
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from sgn.malloc import keep_freed_memory
+
+    keep_freed_memory()  # the CPU's memory-bound stages, 2-6x (sgn/malloc.py); SGN_CPU_MALLOC=system: off
     module = importlib.import_module(module_name)
     sub = argparse.ArgumentParser(prog=f"sgn {name}", description=help_text)
     module.add_arguments(sub)
