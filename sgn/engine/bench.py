@@ -13,9 +13,11 @@ of the feature voxels are seeds, since with random weights the share would be ar
   registered (``2 x pairs x Cin x Cout`` for the forward and for the weight gradient);
 - latency per stage: the median over ``--repeats`` forwards after ``--warmup`` ones;
 - the achieved FLOP rate per stage as a fraction of this machine's float32 GEMM rate
-  (``torch.mm`` of 2048 x 2048, measured in the same run at the same thread count);
-- peak memory of a forward: on CPU the peak resident set (``ru_maxrss``) over the resident
-  size before it; on CUDA ``torch.cuda.max_memory_allocated``;
+  (``torch.mm`` of 2048 x 2048 at the same thread count, the better of two measurements in the
+  same run, before and after the timed forwards);
+- peak memory of a forward (the process's first): on CPU the peak resident set (``ru_maxrss``)
+  over the resident size before it; on CUDA ``torch.cuda.max_memory_allocated`` over the
+  allocated memory before it;
 - with ``--train``: one training step (forward, loss, backward, AdamW), latency and FLOPs.
 """
 
@@ -222,7 +224,20 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
     torch.manual_seed(0)
     model = build_model(cfg).to(dev).eval()
     batch = synthetic_inputs(cfg, dev)
+
+    # memory: the first forward of the process (after the seed calibration's SVPN pass, whose
+    # peak is below the forward's), before any other forward left memory behind to reuse
+    if dev.type == "cuda":
+        sync()
+        torch.cuda.reset_peak_memory_stats(dev)
+        base = torch.cuda.memory_allocated(dev)
+    rss_before = _rss_bytes()
     threshold = calibrate_seeds(model, batch, seed_ratio)
+    with torch.no_grad(), autocast:
+        model(batch)
+    sync()
+    peak = (torch.cuda.max_memory_allocated(dev) - base if dev.type == "cuda"
+            else max(0, _maxrss_bytes() - rss_before))
 
     # FLOPs, one counted forward per stage
     counter = StageFlops()
@@ -230,12 +245,6 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
     with torch.no_grad(), autocast:
         seeds = int(model(batch)["seed_coords"].shape[0])
 
-    # memory of one forward, then the timed ones
-    if dev.type == "cuda":
-        sync()
-        torch.cuda.reset_peak_memory_stats(dev)
-        base = torch.cuda.memory_allocated(dev)
-    rss_before = _rss_bytes()
     totals, stages = [], []
     bar = tqdm(total=warmup + repeats, desc="forward", disable=not progress, dynamic_ncols=True)
     with torch.no_grad(), autocast:
@@ -246,9 +255,6 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
             t = time.perf_counter()
             model(batch)
             sync()
-            if i == 0:
-                peak = (torch.cuda.max_memory_allocated(dev) - base if dev.type == "cuda"
-                        else max(0, _maxrss_bytes() - rss_before))
             if i >= warmup:
                 totals.append(time.perf_counter() - t)
                 stages.append(timer.times)
@@ -256,6 +262,9 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
     bar.close()
     model.stage_timer = None
 
+    # the machine's rate moves on a shared host: the better of the rates before and after the
+    # forwards, so the fractions are not flattered by a slow moment of the GEMM
+    rate = max(rate, gemm_rate(dev))
     stage_s = {s: statistics.median(st.get(s, 0.0) for st in stages) for s in STAGES if s in stages[0]}
     forward = {
         "latency_s": statistics.median(totals), "latency_min_s": min(totals),
