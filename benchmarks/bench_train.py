@@ -30,6 +30,9 @@ sys.path.insert(0, ROOT)
 
 from bench_model import _setup, autocast, markdown_table  # noqa: E402
 
+from sgn.engine.distributed import DistInfo  # noqa: E402
+from sgn.engine.trainer import forward_backward  # noqa: E402
+
 DEFAULT_MODELS = ["sgn_s_semantickitti", "sgn_l_semantickitti", "sgn_t_semantickitti"]
 
 
@@ -66,20 +69,21 @@ def measure(name: str, B: int, repeats: int, warmup: int, seed_ratio: float, dev
         if dev.type == "cuda":
             torch.cuda.synchronize(dev)
 
+    info = DistInfo(device=dev)
+    engine_amp = amp if amp in ("bf16", "fp16") else False
+    with torch.no_grad(), autocast(dev, amp):
+        seeds = int(model(batch)["seed_coords"].shape[0])  # calibrated: the same in every step
+
     def step() -> dict:
+        """The engine's own step (sgn.engine.trainer.forward_backward), then the optimizer."""
         opt.zero_grad(set_to_none=True)
-        with autocast(dev, amp):
-            out = model(batch)
-            losses = model.loss(out, batch)
-            total = sum(losses.values())
+        total, _ = forward_backward(model, model, batch, info, engine_amp, scaler)
         if scaler is not None:
-            scaler.scale(total).backward()
             scaler.step(opt)
             scaler.update()
         else:
-            total.backward()
             opt.step()
-        return {"loss": float(total.detach()), "seeds": int(out["seed_coords"].shape[0])}
+        return {"loss": float(total.detach()), "seeds": seeds}
 
     for _ in range(warmup):
         step()
