@@ -29,14 +29,14 @@ import statistics
 import subprocess
 import sys
 import time
-from contextlib import nullcontext
 
 import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from sgn.engine.bench import StageTimer, _maxrss_bytes, _rss_bytes, calibrate_seeds, synthetic_inputs  # noqa: E402
+from sgn.engine.bench import (StageTimer, _maxrss_bytes, _rss_bytes, autocast, calibrate_seeds,  # noqa: E402
+                              synchronize, synthetic_inputs)
 from sgn.engine.common import markdown_table  # noqa: E402
 from sgn.models import build_model, count_parameters, load_config  # noqa: E402
 
@@ -62,26 +62,14 @@ def _setup(name: str, variants: list[str], seed_ratio: float, dev: torch.device)
     return cfg, models, batch
 
 
-AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
-
-
-def autocast(dev: torch.device, amp: str | None):
-    """torch.autocast in ``amp`` ("bf16" / "fp16") on ``dev``, or nothing for float32."""
-    if not amp or amp == "fp32":
-        return nullcontext()
-    return torch.autocast(device_type=dev.type, dtype=AMP_DTYPES[amp])
-
-
 def _forward(model, batch, dev: torch.device, amp: str | None = None) -> tuple[float, dict, int]:
     timer = StageTimer(dev)
     model.stage_timer = timer
-    if dev.type == "cuda":
-        torch.cuda.synchronize(dev)
+    synchronize(dev)
     t = time.perf_counter()
     with autocast(dev, amp):
         out = model(batch)
-    if dev.type == "cuda":
-        torch.cuda.synchronize(dev)
+    synchronize(dev)
     dt = time.perf_counter() - t
     return dt, timer.times, int(out["seed_coords"].shape[0])
 

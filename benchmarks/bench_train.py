@@ -30,6 +30,7 @@ sys.path.insert(0, ROOT)
 
 from bench_model import _setup, autocast, markdown_table  # noqa: E402
 
+from sgn.engine.bench import synchronize  # noqa: E402
 from sgn.engine.distributed import DistInfo  # noqa: E402
 from sgn.engine.trainer import forward_backward  # noqa: E402
 
@@ -65,10 +66,6 @@ def measure(name: str, B: int, repeats: int, warmup: int, seed_ratio: float, dev
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-4, weight_decay=1e-4)
     scaler = torch.amp.GradScaler(dev.type) if amp == "fp16" else None
 
-    def sync():
-        if dev.type == "cuda":
-            torch.cuda.synchronize(dev)
-
     info = DistInfo(device=dev)
     engine_amp = amp if amp in ("bf16", "fp16") else False
     with torch.no_grad(), autocast(dev, amp):
@@ -88,14 +85,14 @@ def measure(name: str, B: int, repeats: int, warmup: int, seed_ratio: float, dev
     for _ in range(warmup):
         step()
     if dev.type == "cuda":
-        sync()
+        synchronize(dev)
         torch.cuda.reset_peak_memory_stats(dev)
     times = []
     for _ in range(repeats):
-        sync()
+        synchronize(dev)
         t = time.perf_counter()
         info = step()
-        sync()
+        synchronize(dev)
         times.append(time.perf_counter() - t)
     return {
         "model": name, "batch": B, "device": str(dev), "amp": amp or "fp32",

@@ -36,6 +36,20 @@ from typing import Any, Iterator, Mapping
 import torch
 
 STAGES = ("encoder", "flosp", "geometry", "svpn", "sgm", "aggregate", "mssp", "head")
+AMP_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def autocast(dev: torch.device, amp: str | None):
+    """torch.autocast in ``amp`` ("bf16" / "fp16") on ``dev``, or nothing for float32 (None / "fp32")."""
+    if not amp or amp == "fp32":
+        return nullcontext()
+    return torch.autocast(device_type=dev.type, dtype=AMP_DTYPES[amp])
+
+
+def synchronize(dev: torch.device) -> None:
+    """Wait for ``dev``'s queued work (CUDA); nothing on the CPU."""
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -113,18 +127,14 @@ class StageTimer:
         self.times: dict[str, float] = {}
         self.mem: dict[str, int] = {}
 
-    def _sync(self) -> None:
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-
     @contextmanager
     def __call__(self, name: str) -> Iterator[None]:
-        self._sync()
+        synchronize(self.device)
         if self.device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(self.device)
         t = time.perf_counter()
         yield
-        self._sync()
+        synchronize(self.device)
         self.times[name] = self.times.get(name, 0.0) + time.perf_counter() - t
         if self.device.type == "cuda":
             self.mem[name] = torch.cuda.max_memory_allocated(self.device)
@@ -186,14 +196,13 @@ def gemm_rate(device: torch.device, n: int = 2048, repeats: int = 5) -> float:
     """This machine's float32 GEMM rate in FLOP/s (median of ``repeats`` ``torch.mm`` of n x n)."""
     a = torch.randn(n, n, device=device)
     b = torch.randn(n, n, device=device)
-    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     torch.mm(a, b)
     times = []
     for _ in range(repeats):
-        sync()
+        synchronize(device)
         t = time.perf_counter()
         torch.mm(a, b)
-        sync()
+        synchronize(device)
         times.append(time.perf_counter() - t)
     return 2 * n ** 3 / statistics.median(times)
 
@@ -217,9 +226,6 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
     from sgn.models import build_model, count_parameters
 
     dev = torch.device(device)
-    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
-    autocast = (torch.autocast(device_type=dev.type, dtype={"bf16": torch.bfloat16, "fp16": torch.float16}[amp])
-                if amp else nullcontext())
     rate = gemm_rate(dev)
     torch.manual_seed(0)
     model = build_model(cfg).to(dev).eval()
@@ -228,33 +234,33 @@ def bench(cfg: Mapping[str, Any], device: str = "cpu", repeats: int = 3, warmup:
     # memory: the first forward of the process (after the seed calibration's SVPN pass, whose
     # peak is below the forward's), before any other forward left memory behind to reuse
     if dev.type == "cuda":
-        sync()
+        synchronize(dev)
         torch.cuda.reset_peak_memory_stats(dev)
         base = torch.cuda.memory_allocated(dev)
     rss_before = _rss_bytes()
     threshold = calibrate_seeds(model, batch, seed_ratio)
-    with torch.no_grad(), autocast:
+    with torch.no_grad(), autocast(dev, amp):
         model(batch)
-    sync()
+    synchronize(dev)
     peak = (torch.cuda.max_memory_allocated(dev) - base if dev.type == "cuda"
             else max(0, _maxrss_bytes() - rss_before))
 
     # FLOPs, one counted forward per stage
     counter = StageFlops()
     model.stage_timer = counter
-    with torch.no_grad(), autocast:
+    with torch.no_grad(), autocast(dev, amp):
         seeds = int(model(batch)["seed_coords"].shape[0])
 
     totals, stages = [], []
     bar = tqdm(total=warmup + repeats, desc="forward", disable=not progress, dynamic_ncols=True)
-    with torch.no_grad(), autocast:
+    with torch.no_grad(), autocast(dev, amp):
         for i in range(warmup + repeats):
             timer = StageTimer(dev)
             model.stage_timer = timer
-            sync()
+            synchronize(dev)
             t = time.perf_counter()
             model(batch)
-            sync()
+            synchronize(dev)
             if i >= warmup:
                 totals.append(time.perf_counter() - t)
                 stages.append(timer.times)
@@ -297,25 +303,22 @@ def bench_train_step(model: torch.nn.Module, cfg: Mapping[str, Any], batch: Mapp
     batch = {**batch, **training_targets(cfg, dev)}
     model.train()
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=2e-4, weight_decay=1e-4)
-    autocast = (torch.autocast(device_type=dev.type, dtype={"bf16": torch.bfloat16, "fp16": torch.float16}[amp])
-                if amp else nullcontext())
 
     def step() -> None:
         opt.zero_grad(set_to_none=True)
-        with autocast:
+        with autocast(dev, amp):
             out = model(batch)
             total = sum(model.loss(out, batch).values())
         total.backward()
         opt.step()
 
     flops = count_flops(step)
-    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
     times = []
     for i in tqdm(range(warmup + repeats), desc="train step", disable=not progress, dynamic_ncols=True):
-        sync()
+        synchronize(dev)
         t = time.perf_counter()
         step()
-        sync()
+        synchronize(dev)
         if i >= warmup:
             times.append(time.perf_counter() - t)
     model.eval()

@@ -105,17 +105,15 @@ class Trainer:
         self.sampler = sampler
         self.train_set = train_set
         self.info = info
-        self.tcfg = tcfg
         self.cfg = cfg
         self.work_dir = work_dir
         self.seed = int(tcfg["seed"])
         self.batch_size = int(tcfg["batch_size"])
         self.epochs = int(tcfg["epochs"])
         self.iters_per_epoch = math.ceil(len(sampler) / self.batch_size)
-        amp = tcfg["amp"]
-        self.amp = amp
+        self.amp = tcfg["amp"]
         cuda = info.device.type == "cuda"
-        self.scaler = torch.amp.GradScaler("cuda") if amp and str(amp).lower() != "bf16" and cuda else None
+        self.scaler = torch.amp.GradScaler("cuda") if self.amp and str(self.amp).lower() != "bf16" and cuda else None
         self.clip = float(tcfg["grad_clip"] or 0)
         self.clip_params = [p for _, p in trainable_parameters(model)]
         self.progress = Progress(best={"metric": tcfg["best_metric"], "value": None, "epoch": None})
