@@ -6,11 +6,10 @@ import copy
 import os
 import random
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
-import yaml
 
 from sgn.configs import get_key, set_key
 from sgn.data.classes import canonical_dataset

@@ -1,6 +1,5 @@
 """Sparse convolutions against dense ``torch.nn.functional.conv3d`` on the densified input."""
 
-import itertools
 import random
 
 import pytest
