@@ -28,7 +28,8 @@ cd "$WORK/empty"
 "$V/sgn" --help > help.txt
 grep -q "verify-data" help.txt
 test "$("$V/sgn" --version)" = "sgn $("$V/python" -c 'import importlib.metadata as m; print(m.version("sgn"))')"
-"$V/python" -m sgn configs | grep -q "^sgn_tiny "
+"$V/python" -m sgn configs > configs.txt
+grep -q "^sgn_tiny " configs.txt
 "$V/python" -c "
 import sgn, sgn.sparse as sp
 assert 'site-packages' in sgn.__file__, sgn.__file__

@@ -96,3 +96,13 @@ def test_version_and_python_dash_m(tmp_path):
                             check=True).stdout
     for cmd in ("configs", "verify-data", "predict", "render", "demo"):
         assert cmd in helped
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """`sgn configs | head -1`: the reader leaves early; sgn exits 141 (SIGPIPE's code) without a traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "sgn", "configs"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=tmp_path)
+    proc.stdout.close()  # nobody reads: the first write raises BrokenPipeError
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == ""
