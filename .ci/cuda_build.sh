@@ -2,8 +2,8 @@
 # The CUDA build check, for machines without a GPU (CI): builds sgn._C with its CUDA kernels
 # against the CUDA build of torch, in its own venv (.venv-cuda) and a copy of the tree
 # (build/cuda-tree), so the CPU build is left alone. Fails when a .cu file does not compile,
-# when the module does not load, or when any op lacks a CUDA kernel; then runs the CPU test
-# suite against that CUDA-enabled build.
+# when the module does not load, or when any op lacks a CUDA kernel; then runs the op tests
+# (tests/sparse) and the CUDA tests against that CUDA-enabled build.
 #   SGN_CUDA_TORCH        the torch to build against (default torch==2.14.1, a CUDA 13.0 build)
 #   CUDA_HOME             the CUDA toolkit (default: where `nvcc` says it lives)
 #   TORCH_CUDA_ARCH_LIST  default here 9.0 (the H100 of the GPU check): one architecture shortens
