@@ -31,8 +31,10 @@ at::Tensor invert_map_cpu(const at::Tensor& nbr, int64_t n_in);
 // Convolution given a map (sparse_conv_cpu.cpp).
 //   out[i] = bias + sum_k x[nbr[i, k]] @ weight[k];  x [N_in, Cin], weight [K, Cin, Cout], nbr [N_out, K].
 //   centre >= 0: offset whose map is the identity (read without a gather).
-//   algo: 0 auto, 1 tiled GEMM, 2 fused row kernel (small channel counts), 3 the CUDA
-//     kernels' per-element code (conv_rules.h) run on the host: slow, for tests.
+//   algo: 0 auto, 1 tiled GEMM (BLAS per offset), 2 fused row kernel (small channel counts),
+//     3 / 4 the CUDA kernels' per-element code (conv_rules.h) and im2col path run on the host:
+//     slow, for tests; 5 (CPU) register-blocked float32 kernels (blocked_cpu.h), what auto
+//     picks for float32 convs too wide for the fused kernel.
 //   reverse: offset k reads column K-1-k of nbr (the transpose of a submanifold map, mirrored).
 at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                             const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse);

@@ -15,6 +15,7 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include "conv/blocked_cpu.h"
 #include "conv/conv.h"
 #include "conv/conv_rules.h"
 #include "conv/im2col_gemm.h"
@@ -219,22 +220,9 @@ void weight_grad_gemm(const scalar_t* x, const scalar_t* g, const int32_t* nbr, 
 // the GEMM path would be bound by its gathers (the SVPN's 16 channels). float32 with
 // Cout in {8, 16, 24, 32} uses vector kernels, the widest the CPU runs (AVX-512, AVX2+FMA
 // or baseline; chosen at run time); other cases use the generic loop.
-// W-wide float vectors (GCC vector extensions): 8 = one AVX2 register, 16 = one AVX-512 register.
-template <int W>
-struct VecOf;
-template <>
-struct VecOf<8> { typedef float type __attribute__((vector_size(32))); };
-template <>
-struct VecOf<16> { typedef float type __attribute__((vector_size(64))); };
-
-template <int W>
-inline typename VecOf<W>::type loadv(const float* p) {
-  typename VecOf<W>::type v;
-  std::memcpy(&v, p, sizeof(v));
-  return v;
-}
-template <int W>
-inline void storev(float* p, typename VecOf<W>::type v) { std::memcpy(p, &v, sizeof(v)); }
+using blocked::loadv;
+using blocked::storev;
+using blocked::VecOf;
 
 // Four independent accumulator sets over the input channels hide the FMA latency (one
 // chain per output vector would wait on every previous FMA).
@@ -339,6 +327,37 @@ SGN_FUSED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma"))))
 SGN_FUSED_VARIANT(avx2, __attribute__((target("avx2,fma"))))
 SGN_FUSED_VARIANT(base, )
 #undef SGN_FUSED_VARIANT
+
+// The blocked kernels (blocked_cpu.h) compiled for one ISA: W floats per vector, blocks of up
+// to MR rows x NV vectors (AVX-512: 6 x 4 = 24 of its 32 registers hold accumulators; AVX2: 6 x 2 of 16).
+#define SGN_BLOCKED_VARIANT(NAME, TARGET, W_)                                                                    \
+  template <int MR, int NV>                                                                                   \
+  struct blocked_fwd_##NAME {                                                                                 \
+    TARGET static void run(const float* const* s, float* const* d, const float* w, int64_t cin, int64_t ldw) {  \
+      blocked::fwd_block<W_, MR, NV>(s, d, w, cin, ldw);                                                      \
+    }                                                                                                         \
+    static blocked::fwd_fn get() { return &run; }                                                             \
+  };                                                                                                          \
+  template <int MR, int NV>                                                                                   \
+  struct blocked_wgrad_##NAME {                                                                               \
+    TARGET static void run(const float* const* xs, int64_t xo, const float* gp, int64_t ldp, int64_t np,        \
+                           float* gw, int64_t ldg) {                                                          \
+      blocked::wgrad_block<W_, MR, NV>(xs, xo, gp, ldp, np, gw, ldg);                                         \
+    }                                                                                                         \
+    static blocked::wgrad_fn get() { return &run; }                                                           \
+  };
+SGN_BLOCKED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma"))), 16)
+SGN_BLOCKED_VARIANT(avx2, __attribute__((target("avx2,fma"))), 8)
+#undef SGN_BLOCKED_VARIANT
+
+template <template <int, int> class Fwd, template <int, int> class Wgrad, int W, int MR, int NV>
+blocked::Kernels make_kernels() {
+  blocked::Kernels k;
+  k.W = W, k.MR = MR, k.NV = NV;
+  blocked::fill_table<Fwd, MR, NV>(k.fwd);
+  blocked::fill_table<Wgrad, MR, NV>(k.wgrad);
+  return k;
+}
 
 // The widest kernel this CPU runs for float32 with `cout` channels; null if none fits.
 template <typename F>
@@ -483,10 +502,39 @@ void gather_rules(const at::Tensor& x, const at::Tensor& nbr, at::Tensor& col, i
 
 }  // namespace
 
+const blocked::Kernels* blocked::kernels() {
+  static const Kernels* chosen = []() -> const Kernels* {
+    static const Kernels a512 = make_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 16, 6, 4>();
+    static const Kernels a2 = make_kernels<blocked_fwd_avx2, blocked_wgrad_avx2, 8, 6, 2>();
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")) return &a512;
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return &a2;
+    return nullptr;
+  }();
+  return chosen;
+}
+
+namespace {
+// algo 5 on request; algo 0 for float32 convs too wide for the fused path, except a
+// 1x1x1 submanifold forward (one GEMM: BLAS does it in big blocks).
+bool use_blocked(const at::Tensor& x, int64_t cout, int64_t algo, bool fused, bool plain_gemm) {
+  const bool ok = x.scalar_type() == at::kFloat && blocked::usable(cout);
+  if (algo == 5) {
+    TORCH_CHECK(ok, "sgn: conv algo 5 (blocked) needs float32, a CPU with AVX2 + FMA and Cout a multiple of ",
+                blocked::kernels() ? blocked::kernels()->W : 8, "; got ", x.scalar_type(), ", Cout ", cout);
+    return true;
+  }
+  return algo == 0 && ok && !fused && !plain_gemm;
+}
+
+// Work items on OpenMP threads, dynamically scheduled (offsets differ in pair counts).
+constexpr auto kRunChunks = [](int64_t n, const auto& f) { run_chunks(n, f); };
+}  // namespace
+
+
 at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                             const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse) {
   check_conv_args(x, weight, bias, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
+  TORCH_CHECK(algo >= 0 && algo <= 5, "sgn: conv algo must be 0-5, got ", algo);
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
   if (bias.has_value() && bias->defined()) b = bias->contiguous();
@@ -497,6 +545,12 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
   auto out = at::empty({n_out, cout}, x.options());
   if (n_out == 0) return out;
   const bool fused = use_fused(cin, cout, algo);
+  if (use_blocked(x, cout, algo, fused, K == 1 && centre == 0)) {
+    blocked::forward(*blocked::kernels(), x.data_ptr<float>(), weight.data_ptr<float>(),
+                     b.defined() ? b.data_ptr<float>() : nullptr, nbr.data_ptr<int32_t>(), out.data_ptr<float>(),
+                     n_out, K, cin, cout, reverse, kRunChunks);
+    return out;
+  }
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_conv_forward", [&] {
     const scalar_t* xp = x.data_ptr<scalar_t>();
     const scalar_t* wp = weight.data_ptr<scalar_t>();
@@ -521,7 +575,7 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
 at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
                                 int64_t centre, int64_t algo) {
   check_weight_grad_args(x, grad_out, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
+  TORCH_CHECK(algo >= 0 && algo <= 5, "sgn: conv algo must be 0-5, got ", algo);
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
   if (algo == 4)
     return im2col_weight_grad(x, grad_out, K, centre, [&](at::Tensor& col, int64_t r0, bool rev) {
@@ -530,6 +584,12 @@ at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out,
   auto gw = at::zeros({K, cin, cout}, x.options());
   if (n_out == 0) return gw;
   const bool fused = use_fused(cin, cout, algo);
+  if (use_blocked(x, cout, algo, fused, false)) {
+    blocked::weight_grad(*blocked::kernels(), x.data_ptr<float>(), grad_out.data_ptr<float>(),
+                         nbr.data_ptr<int32_t>(), gw.data_ptr<float>(), n_out, K, cin, cout, at::get_num_threads(),
+                         kRunChunks);
+    return gw;
+  }
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "sgn_conv_weight_grad", [&] {
     if (algo == 3)
       weight_grad_rules_fused<scalar_t>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(),

@@ -74,7 +74,7 @@ bool use_fused(int64_t cin, int64_t cout, int64_t algo) {
 at::Tensor conv_forward_cuda(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                              const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse) {
   check_conv_args(x, weight, bias, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
+  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4 on CUDA (5, blocked, is CPU only), got ", algo);
   const c10::cuda::CUDAGuard guard(x.device());
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
@@ -95,7 +95,7 @@ at::Tensor conv_forward_cuda(const at::Tensor& x, const at::Tensor& weight, cons
 at::Tensor conv_weight_grad_cuda(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
                                  int64_t centre, int64_t algo) {
   check_weight_grad_args(x, grad_out, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4, got ", algo);
+  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4 on CUDA (5, blocked, is CPU only), got ", algo);
   const c10::cuda::CUDAGuard guard(x.device());
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
   if (!use_fused(cin, cout, algo))

@@ -84,7 +84,7 @@ def test_device_conv_code_bfloat16_accumulates_in_float32():
 def test_conv_rejects_an_unknown_algo():
     x = torch.randn(3, 2)
     nbr = torch.zeros(3, 1, dtype=torch.int32)
-    with pytest.raises(RuntimeError, match="algo must be 0-4"):
+    with pytest.raises(RuntimeError, match="algo must be 0-5"):
         torch.ops.sgn.conv_forward(x, torch.randn(1, 2, 2), None, nbr, -1, 7)
 
 

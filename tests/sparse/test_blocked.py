@@ -1,0 +1,158 @@
+"""The register-blocked float32 conv kernels (algo 5, csrc/conv/blocked_cpu.h), which the CPU
+picks for convs too wide for the fused kernels: against dense conv3d in float64, with the
+input and weight gradients, random shapes (Cin not a multiple of the block, Cout with a
+partial column block), batches, strided maps, empty inputs, and bit-identical results
+for any thread count."""
+
+import random
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+import sgn.sparse as sp
+from sgn.sparse import reference
+from tests.helpers import at_sites, random_sparse
+
+cpp = pytest.importorskip("sgn._C")
+
+BLOCKED = 5
+
+
+def blocked_available() -> bool:
+    try:
+        torch.ops.sgn.conv_forward(torch.zeros(1, 1), torch.zeros(1, 1, 16), None,
+                                   torch.zeros(1, 1, dtype=torch.int32), 0, BLOCKED)
+        return True
+    except RuntimeError as exc:  # a CPU without AVX2 + FMA
+        assert "algo 5" in str(exc)
+        return False
+
+
+pytestmark = pytest.mark.skipif(not blocked_available(), reason="this CPU has no AVX2 + FMA")
+
+
+def subm_case(batch, shape, cin, cout, kernel, dil, density, seed):
+    dense, mask, x = random_sparse(batch, shape, cin, density, seed=seed)
+    k, d = sp.geometry.triple(kernel, "k"), sp.geometry.triple(dil, "d")
+    nbr = torch.ops.sgn.subm_map(x.coords, list(x.spatial_shape), batch, list(k), list(d))
+    g = torch.Generator().manual_seed(seed)
+    w = torch.randn(cout, *k, cin, generator=g, dtype=torch.float64) / (cin * nbr.shape[1]) ** 0.5
+    b = torch.randn(cout, generator=g, dtype=torch.float64)
+    return dense, x, nbr, k, d, w, b
+
+
+@pytest.mark.parametrize("trial", range(8))
+def test_blocked_conv_matches_dense_conv3d_with_both_gradients(trial):
+    rng = random.Random(trial)
+    cin = rng.choice([1, 5, 13, 64, 128])
+    cout = rng.choice([16, 48, 80, 128, 144])
+    kernel = rng.choice([3, (1, 1, 3), (3, 1, 1), (1, 5, 1), 5])
+    dil = rng.choice([1, 2])
+    batch = rng.randint(1, 3)
+    dense, x, nbr, k, d, w, b = subm_case(batch, (9, 8, 7), cin, cout, kernel, dil, 0.35, seed=trial)
+    K, centre = nbr.shape[1], nbr.shape[1] // 2
+    wk = w.permute(1, 2, 3, 4, 0).reshape(K, cin, cout).contiguous()
+    f32 = dict(dtype=torch.float32)
+    out = torch.ops.sgn.conv_forward(x.features.to(**f32), wk.to(**f32), b.to(**f32), nbr, centre, BLOCKED)
+    ref = F.conv3d(dense, w.permute(0, 4, 1, 2, 3), b, padding=[kk // 2 * dd for kk, dd in zip(k, d)], dilation=d)
+    torch.testing.assert_close(out.double(), at_sites(ref, x.coords), rtol=1e-5, atol=1e-5)
+    g = torch.randn(out.shape, dtype=torch.float64)
+    gw = torch.ops.sgn.conv_weight_grad(x.features.to(**f32), g.to(**f32), nbr, centre, BLOCKED)
+    torch.testing.assert_close(gw.double(), reference.conv_weight_grad(x.features, g, nbr, centre),
+                               rtol=1e-4, atol=1e-4)
+    wt = wk.transpose(1, 2).contiguous()
+    if cin % 16 == 0:  # the input gradient is a conv with Cin outputs
+        gx = torch.ops.sgn.conv_forward(g.to(**f32), wt.to(**f32), None, nbr, centre, BLOCKED, True)
+        gx_ref = reference.conv_forward(g, wt, None, nbr, centre, 0, True)
+        torch.testing.assert_close(gx.double(), gx_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_blocked_conv_on_a_strided_map_and_its_transpose():
+    dense, mask, x = random_sparse(3, (9, 8, 7), 32, 0.25, seed=4, dtype=torch.float32)
+    out_coords, nbr = torch.ops.sgn.conv_map(x.coords, list(x.spatial_shape), 3, [3, 3, 3], [2, 2, 2], [1, 1, 1],
+                                             [1, 1, 1], [5, 4, 4])
+    w, b = torch.randn(27, 32, 48), torch.randn(48)
+    out = torch.ops.sgn.conv_forward(x.features, w, b, nbr, -1, BLOCKED)
+    torch.testing.assert_close(out, reference.conv_forward(x.features, w, b, nbr, -1), rtol=1e-5, atol=1e-5)
+    t = torch.ops.sgn.invert_map(nbr, x.num_sites)
+    g = torch.randn(out.shape)
+    wt = w.transpose(1, 2).contiguous()
+    torch.testing.assert_close(torch.ops.sgn.conv_forward(g, wt, None, t, -1, BLOCKED),
+                               reference.conv_forward(g, wt, None, t, -1), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(torch.ops.sgn.conv_weight_grad(x.features, g, nbr, -1, BLOCKED),
+                               reference.conv_weight_grad(x.features, g, nbr, -1), rtol=1e-4, atol=1e-4)
+
+
+def test_blocked_conv_is_bit_identical_for_any_thread_count():
+    """Several forward tiles and several pair chunks per offset: each output row and each
+    weight-gradient element has one summation order, whatever the threads do."""
+    dense, x, nbr, k, d, w, b = subm_case(2, (24, 20, 8), 40, 48, 3, 1, 0.3, seed=7)
+    assert nbr.shape[0] > 4 * 256 and int((nbr[:, 0] >= 0).sum()) > 4 * 64
+    xf = x.features.float()
+    wk = torch.randn(27, 40, 48)
+    g = torch.randn(nbr.shape[0], 48)
+    prev = torch.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2, 3):
+            torch.set_num_threads(threads)
+            results.append((torch.ops.sgn.conv_forward(xf, wk, None, nbr, 13, BLOCKED),
+                            torch.ops.sgn.conv_weight_grad(xf, g, nbr, 13, BLOCKED)))
+    finally:
+        torch.set_num_threads(prev)
+    for out, gw in results[1:]:
+        assert torch.equal(out, results[0][0]) and torch.equal(gw, results[0][1])
+
+
+def test_blocked_conv_with_no_rows_or_no_pairs():
+    x, w = torch.randn(5, 8), torch.randn(3, 8, 16)
+    empty = torch.zeros(0, 3, dtype=torch.int32)
+    assert torch.ops.sgn.conv_forward(x, w, None, empty, -1, BLOCKED).shape == (0, 16)
+    assert torch.equal(torch.ops.sgn.conv_weight_grad(x, torch.zeros(0, 16), empty, -1, BLOCKED),
+                       torch.zeros(3, 8, 16))
+    none = torch.full((4, 3), -1, dtype=torch.int32)  # rows whose neighbours are all inactive
+    b = torch.randn(16)
+    assert torch.equal(torch.ops.sgn.conv_forward(x, w, b, none, -1, BLOCKED), b.expand(4, 16))
+    assert torch.equal(torch.ops.sgn.conv_weight_grad(x, torch.randn(4, 16), none, -1, BLOCKED),
+                       torch.zeros(3, 8, 16))
+
+
+def test_auto_picks_the_blocked_kernels_for_wide_float32_convs():
+    dense, x, nbr, k, d, w, b = subm_case(2, (9, 8, 7), 64, 64, 3, 1, 0.3, seed=3)
+    xf, wk = x.features.float(), torch.randn(27, 64, 64)
+    assert torch.equal(torch.ops.sgn.conv_forward(xf, wk, None, nbr, 13, 0),
+                       torch.ops.sgn.conv_forward(xf, wk, None, nbr, 13, BLOCKED))
+    g = torch.randn(nbr.shape[0], 64)
+    assert torch.equal(torch.ops.sgn.conv_weight_grad(xf, g, nbr, 13, 0),
+                       torch.ops.sgn.conv_weight_grad(xf, g, nbr, 13, BLOCKED))
+
+
+def test_the_blocked_module_path_trains_like_dense_conv3d():
+    """SubMConv3d in float32 at 64 channels (algo 0 -> blocked): output and gradients of
+    features, weight and bias against dense conv3d in float64."""
+    dense, mask, x = random_sparse(2, (8, 7, 6), 64, 0.3, seed=11, dtype=torch.float32)
+    conv = sp.SubMConv3d(64, 64, 3)
+    feats = x.features.clone().requires_grad_(True)
+    y = conv(x.replace_features(feats))
+    g = torch.randn(y.features.shape)
+    (y.features * g).sum().backward()
+    d64 = dense.double().requires_grad_(True)
+    w64 = conv.weight.detach().double().permute(0, 4, 1, 2, 3).requires_grad_(True)
+    b64 = conv.bias.detach().double().requires_grad_(True)
+    ref = F.conv3d(d64, w64, b64, padding=1)
+    ref_rows = at_sites(ref, x.coords)
+    torch.testing.assert_close(y.features.double(), ref_rows.detach(), rtol=1e-5, atol=1e-5)
+    (ref_rows * g.double()).sum().backward()
+    torch.testing.assert_close(feats.grad.double(), at_sites(d64.grad, x.coords), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(conv.weight.grad.double(), w64.grad.permute(0, 2, 3, 4, 1), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(conv.bias.grad.double(), b64.grad, rtol=1e-4, atol=1e-4)
+
+
+def test_blocked_algo_names_what_it_needs():
+    x, w = torch.randn(5, 8, dtype=torch.float64), torch.randn(3, 8, 16, dtype=torch.float64)
+    nbr = torch.zeros(5, 3, dtype=torch.int32)
+    with pytest.raises(RuntimeError, match="algo 5.*float32.*Double"):
+        torch.ops.sgn.conv_forward(x, w, None, nbr, -1, BLOCKED)
+    with pytest.raises(RuntimeError, match="Cout a multiple of.*Cout 20"):
+        torch.ops.sgn.conv_weight_grad(x.float(), torch.randn(5, 20), nbr, -1, BLOCKED)
