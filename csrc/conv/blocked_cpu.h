@@ -4,10 +4,11 @@
 //   forward: out rows in fixed tiles; per offset, the tile's active pairs in blocks of MR
 //     rows x NV vectors, accumulated over Cin in registers, then added to the tile's rows
 //     (each row's offsets in order k = 0 .. K-1).
-//   weight gradient: gw[k] in blocks of MR input channels x NV vectors of outputs, one block
-//     per (k, column block, channel group) work item, summed over the offset's pairs in
-//     row order, in registers. Every element of gw has one fixed reduction order, so the
-//     result is the same for any thread count, without per-chunk partial sums.
+//   weight gradient: the map's pairs grouped by offset once; gw[k] in blocks of MR input
+//     channels x NV vectors of outputs, each summed in registers over the offset's pairs in
+//     row order, 64 pairs at a time. Work items are (offset, channel group). Every element
+//     of gw has one fixed reduction order, so the result is the same for any thread count,
+//     without per-chunk partial sums.
 //
 // Vectors are GCC vector extensions of W floats (8: AVX2, 16: AVX-512); the kernels are
 // compiled per ISA (SGN_BLOCKED_VARIANT) and picked at run time.
@@ -24,18 +25,25 @@ namespace blocked {
 template <int W>
 struct VecOf;
 template <>
-struct VecOf<8> { typedef float type __attribute__((vector_size(32))); };
+struct VecOf<8> {
+  typedef float type __attribute__((vector_size(32)));
+  typedef float unaligned __attribute__((vector_size(32), aligned(4), may_alias));
+};
 template <>
-struct VecOf<16> { typedef float type __attribute__((vector_size(64))); };
+struct VecOf<16> {
+  typedef float type __attribute__((vector_size(64)));
+  typedef float unaligned __attribute__((vector_size(64), aligned(4), may_alias));
+};
 
+// Unaligned vector loads and stores (a plain vmovups: no copy through the stack).
 template <int W>
-inline typename VecOf<W>::type loadv(const float* p) {
-  typename VecOf<W>::type v;
-  std::memcpy(&v, p, sizeof(v));
-  return v;
+inline __attribute__((always_inline)) typename VecOf<W>::type loadv(const float* p) {
+  return *reinterpret_cast<const typename VecOf<W>::unaligned*>(p);
 }
 template <int W>
-inline void storev(float* p, typename VecOf<W>::type v) { std::memcpy(p, &v, sizeof(v)); }
+inline __attribute__((always_inline)) void storev(float* p, typename VecOf<W>::type v) {
+  *reinterpret_cast<typename VecOf<W>::unaligned*>(p) = v;
+}
 
 // acc rows dst[r] (at column c0) += sum_ci src[r][ci] * w[ci, c0 ..]; w row stride ldw.
 template <int W, int MR, int NV>
@@ -57,28 +65,28 @@ inline __attribute__((always_inline)) void fwd_block(const float* const* src, fl
     for (int v = 0; v < NV; ++v) storev<W>(dst[r] + W * v, loadv<W>(dst[r] + W * v) + acc[r][v]);
 }
 
-// gw rows r < MR (row stride ldg) += sum_p xs[p][xo + r] * gp[p * ldp ..]: the pairs'
-// input rows by pointer, their output gradients packed, gp [np, ldp].
+// gw rows r < MR (row stride ldg) += sum_p xs[p][xo + r] * gs[p][go ..]: the pairs' input
+// rows and output-gradient rows by pointer.
 template <int W, int MR, int NV>
-inline __attribute__((always_inline)) void wgrad_block(const float* const* xs, int64_t xo, const float* gp,
-                                                       int64_t ldp, int64_t np, float* gw, int64_t ldg) {
+inline __attribute__((always_inline)) void wgrad_block(const float* const* xs, int64_t xo, const float* const* gs,
+                                                       int64_t go, int64_t np, float* gw, int64_t ldg) {
   using V = typename VecOf<W>::type;
   V acc[MR][NV];
   for (int r = 0; r < MR; ++r)
-    for (int v = 0; v < NV; ++v) acc[r][v] = loadv<W>(gw + r * ldg + W * v);
+    for (int v = 0; v < NV; ++v) acc[r][v] = V{};
   for (int64_t p = 0; p < np; ++p) {
     V gv[NV];
-    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gp + p * ldp + W * v);
+    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gs[p] + go + W * v);
     const float* xr = xs[p] + xo;
     for (int r = 0; r < MR; ++r)
       for (int v = 0; v < NV; ++v) acc[r][v] += xr[r] * gv[v];
   }
   for (int r = 0; r < MR; ++r)
-    for (int v = 0; v < NV; ++v) storev<W>(gw + r * ldg + W * v, acc[r][v]);
+    for (int v = 0; v < NV; ++v) storev<W>(gw + r * ldg + W * v, loadv<W>(gw + r * ldg + W * v) + acc[r][v]);
 }
 
 using fwd_fn = void (*)(const float* const*, float* const*, const float*, int64_t, int64_t);
-using wgrad_fn = void (*)(const float* const*, int64_t, const float*, int64_t, int64_t, float*, int64_t);
+using wgrad_fn = void (*)(const float* const*, int64_t, const float* const*, int64_t, int64_t, float*, int64_t);
 
 // One ISA's kernels: W floats per vector, blocks of up to MR rows x NV vectors.
 struct Kernels {
@@ -107,7 +115,7 @@ inline bool usable(int64_t cout) {
 }
 
 constexpr int64_t kTileRows = 256;  // forward: output rows per tile
-constexpr int64_t kPairChunk = 64;  // weight gradient: pairs packed per pass (their gradients stay in L1)
+constexpr int64_t kPairChunk = 64;  // weight gradient: pairs per pass (their rows stay in L1 across blocks)
 constexpr int64_t kGroupBlocks = 4;  // weight gradient: the fewest MR-channel blocks per work item
 
 // out [n_out, cout] = bias + sum_k x[nbr[:, k']] @ w[k] (k' = K-1-k when reverse), in tiles.
@@ -190,19 +198,18 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
     const int64_t b0 = grp * group_blocks, b1 = std::min(n_blocks, b0 + group_blocks);
     if (b0 >= b1) return;
     const float* xs[kPairChunk];
-    thread_local std::vector<float> gp;
-    gp.resize(kPairChunk * cols);
+    const float* gs[kPairChunk];
     for (int64_t p0 = pl.start[k]; p0 < pl.start[k + 1]; p0 += kPairChunk) {
       const int64_t np = std::min(kPairChunk, pl.start[k + 1] - p0);
-      for (int64_t p = 0; p < np; ++p) xs[p] = x + (int64_t)pl.cols[p0 + p] * cin;
+      for (int64_t p = 0; p < np; ++p) {
+        xs[p] = x + (int64_t)pl.cols[p0 + p] * cin;
+        gs[p] = g + (int64_t)pl.rows[p0 + p] * cout;
+      }
       for (int64_t c0 = 0; c0 < cout; c0 += cols) {
-        const int64_t width = std::min(cols, cout - c0);
-        for (int64_t p = 0; p < np; ++p)  // this column block of the pairs' gradients, packed [np, width]
-          std::memcpy(gp.data() + p * width, g + (int64_t)pl.rows[p0 + p] * cout + c0, sizeof(float) * width);
+        const int64_t nv = std::min(cols, cout - c0) / kr.W;
         for (int64_t b = b0; b < b1; ++b) {
           const int64_t m = std::min(MR, cin - b * MR);
-          kr.wgrad[m - 1][width / kr.W - 1](xs, b * MR, gp.data(), width, np, gw + (k * cin + b * MR) * cout + c0,
-                                            cout);
+          kr.wgrad[m - 1][nv - 1](xs, b * MR, gs, c0, np, gw + (k * cin + b * MR) * cout + c0, cout);
         }
       }
     }

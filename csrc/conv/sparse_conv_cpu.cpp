@@ -313,15 +313,15 @@ using rows_fn = void (*)(const float*, const float*, const float*, const int32_t
 using wgrad_fn = void (*)(const float*, const float*, const int32_t*, float*, int64_t, int64_t, int64_t, int64_t);
 
 #define SGN_FUSED_VARIANT(NAME, TARGET)                                                                         \
-  template <int W, int NV>                                                                                    \
-  TARGET void rows_##NAME(const float* x, const float* w, const float* b, const int32_t* m, float* o,          \
-                          int64_t i0, int64_t i1, int64_t K, int64_t cin, bool rev) {                          \
-    fused_rows_f32<W, NV>(x, w, b, m, o, i0, i1, K, cin, rev);                                                \
-  }                                                                                                           \
-  template <int W, int NV>                                                                                    \
-  TARGET void wgrad_##NAME(const float* x, const float* g, const int32_t* m, float* pw, int64_t i0,            \
-                           int64_t i1, int64_t K, int64_t cin) {                                               \
-    fused_wgrad_f32<W, NV>(x, g, m, pw, i0, i1, K, cin);                                                      \
+  template <int W, int NV>                                                                                            \
+  TARGET void rows_##NAME(const float* x, const float* w, const float* b, const int32_t* m, float* o,                 \
+                          int64_t i0, int64_t i1, int64_t K, int64_t cin, bool rev) {                                 \
+    fused_rows_f32<W, NV>(x, w, b, m, o, i0, i1, K, cin, rev);                                                        \
+  }                                                                                                                   \
+  template <int W, int NV>                                                                                            \
+  TARGET void wgrad_##NAME(const float* x, const float* g, const int32_t* m, float* pw, int64_t i0,                   \
+                           int64_t i1, int64_t K, int64_t cin) {                                                      \
+    fused_wgrad_f32<W, NV>(x, g, m, pw, i0, i1, K, cin);                                                              \
   }
 SGN_FUSED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma"))))
 SGN_FUSED_VARIANT(avx2, __attribute__((target("avx2,fma"))))
@@ -329,22 +329,23 @@ SGN_FUSED_VARIANT(base, )
 #undef SGN_FUSED_VARIANT
 
 // The blocked kernels (blocked_cpu.h) compiled for one ISA: W floats per vector, blocks of up
-// to MR rows x NV vectors (AVX-512: 6 x 4 = 24 of its 32 registers hold accumulators; AVX2: 6 x 2 of 16).
-#define SGN_BLOCKED_VARIANT(NAME, TARGET, W_)                                                                    \
-  template <int MR, int NV>                                                                                   \
-  struct blocked_fwd_##NAME {                                                                                 \
-    TARGET static void run(const float* const* s, float* const* d, const float* w, int64_t cin, int64_t ldw) {  \
-      blocked::fwd_block<W_, MR, NV>(s, d, w, cin, ldw);                                                      \
-    }                                                                                                         \
-    static blocked::fwd_fn get() { return &run; }                                                             \
-  };                                                                                                          \
-  template <int MR, int NV>                                                                                   \
-  struct blocked_wgrad_##NAME {                                                                               \
-    TARGET static void run(const float* const* xs, int64_t xo, const float* gp, int64_t ldp, int64_t np,        \
-                           float* gw, int64_t ldg) {                                                          \
-      blocked::wgrad_block<W_, MR, NV>(xs, xo, gp, ldp, np, gw, ldg);                                         \
-    }                                                                                                         \
-    static blocked::wgrad_fn get() { return &run; }                                                           \
+// to MR rows x NV vectors (AVX-512: 6 x 4 = 24 of its 32 registers hold accumulators;
+// AVX2: 6 x 2 of 16).
+#define SGN_BLOCKED_VARIANT(NAME, TARGET, W_)                                                                         \
+  template <int MR, int NV>                                                                                           \
+  struct blocked_fwd_##NAME {                                                                                         \
+    TARGET static void run(const float* const* s, float* const* d, const float* w, int64_t cin, int64_t ldw) {        \
+      blocked::fwd_block<W_, MR, NV>(s, d, w, cin, ldw);                                                              \
+    }                                                                                                                 \
+    static blocked::fwd_fn get() { return &run; }                                                                     \
+  };                                                                                                                  \
+  template <int MR, int NV>                                                                                           \
+  struct blocked_wgrad_##NAME {                                                                                       \
+    TARGET static void run(const float* const* xs, int64_t xo, const float* const* gs, int64_t go, int64_t np,        \
+                           float* gw, int64_t ldg) {                                                                  \
+      blocked::wgrad_block<W_, MR, NV>(xs, xo, gs, go, np, gw, ldg);                                                  \
+    }                                                                                                                 \
+    static blocked::wgrad_fn get() { return &run; }                                                                   \
   };
 SGN_BLOCKED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma"))), 16)
 SGN_BLOCKED_VARIANT(avx2, __attribute__((target("avx2,fma"))), 8)

@@ -103,6 +103,19 @@ def test_blocked_conv_is_bit_identical_for_any_thread_count():
         torch.set_num_threads(prev)
     for out, gw in results[1:]:
         assert torch.equal(out, results[0][0]) and torch.equal(gw, results[0][1])
+    # few offsets: the weight gradient splits the channels into more groups for more threads
+    dense, x, nbr, k, d, w, b = subm_case(2, (24, 20, 8), 128, 32, (1, 1, 3), 1, 0.3, seed=8)
+    xf, g = x.features.float(), torch.randn(nbr.shape[0], 32)
+    grads = []
+    try:
+        for threads in (1, 8):
+            torch.set_num_threads(threads)
+            grads.append(torch.ops.sgn.conv_weight_grad(xf, g, nbr, 1, BLOCKED))
+    finally:
+        torch.set_num_threads(prev)
+    assert torch.equal(grads[0], grads[1])
+    torch.testing.assert_close(grads[0].double(), reference.conv_weight_grad(xf.double(), g.double(), nbr, 1),
+                               rtol=1e-4, atol=1e-4)
 
 
 def test_blocked_conv_with_no_rows_or_no_pairs():
