@@ -531,7 +531,6 @@ bool use_blocked(const at::Tensor& x, int64_t cout, int64_t algo, bool fused, bo
 constexpr auto kRunChunks = [](int64_t n, const auto& f) { run_chunks(n, f); };
 }  // namespace
 
-
 at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                             const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse) {
   check_conv_args(x, weight, bias, nbr, centre);
