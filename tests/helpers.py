@@ -40,6 +40,28 @@ def at_sites(dense: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
     return dense.permute(0, 2, 3, 4, 1)[c[:, 0], c[:, 1], c[:, 2], c[:, 3]]
 
 
+def check_strided_conv_and_transpose(algo: int, cin: int, cout: int, dtype: torch.dtype, tol: float,
+                                     wgrad_tol: float) -> None:
+    """One C++ conv algo on a k3 s2 map of a random batch of 3, against the torch backend:
+    the forward, the conv over the inverted map with W^T (the input gradient) and the weight
+    gradient."""
+    from sgn.sparse import reference
+
+    dense, mask, x = random_sparse(3, (9, 8, 7), cin, 0.25, seed=4, dtype=dtype)
+    out_coords, nbr = torch.ops.sgn.conv_map(x.coords, list(x.spatial_shape), 3, [3, 3, 3], [2, 2, 2], [1, 1, 1],
+                                             [1, 1, 1], [5, 4, 4])
+    w, b = torch.randn(27, cin, cout, dtype=dtype), torch.randn(cout, dtype=dtype)
+    out = torch.ops.sgn.conv_forward(x.features, w, b, nbr, -1, algo)
+    torch.testing.assert_close(out, reference.conv_forward(x.features, w, b, nbr, -1), rtol=tol, atol=tol)
+    t = torch.ops.sgn.invert_map(nbr, x.num_sites)
+    g = torch.randn(out.shape, dtype=dtype)
+    wt = w.transpose(1, 2).contiguous()
+    torch.testing.assert_close(torch.ops.sgn.conv_forward(g, wt, None, t, -1, algo),
+                               reference.conv_forward(g, wt, None, t, -1), rtol=tol, atol=tol)
+    torch.testing.assert_close(torch.ops.sgn.conv_weight_grad(x.features, g, nbr, -1, algo),
+                               reference.conv_weight_grad(x.features, g, nbr, -1), rtol=wgrad_tol, atol=wgrad_tol)
+
+
 # ---- model batches (tests/models), built here so the model tests do not depend on sgn.data ----
 
 def project(grid, voxel_size, origin, image_size, shift=0.0):

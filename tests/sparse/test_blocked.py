@@ -12,7 +12,7 @@ import torch.nn.functional as F
 
 import sgn.sparse as sp
 from sgn.sparse import reference
-from tests.helpers import at_sites, random_sparse
+from tests.helpers import at_sites, check_strided_conv_and_transpose, random_sparse
 
 cpp = pytest.importorskip("sgn._C")
 
@@ -69,19 +69,7 @@ def test_blocked_conv_matches_dense_conv3d_with_both_gradients(trial):
 
 
 def test_blocked_conv_on_a_strided_map_and_its_transpose():
-    dense, mask, x = random_sparse(3, (9, 8, 7), 32, 0.25, seed=4, dtype=torch.float32)
-    out_coords, nbr = torch.ops.sgn.conv_map(x.coords, list(x.spatial_shape), 3, [3, 3, 3], [2, 2, 2], [1, 1, 1],
-                                             [1, 1, 1], [5, 4, 4])
-    w, b = torch.randn(27, 32, 48), torch.randn(48)
-    out = torch.ops.sgn.conv_forward(x.features, w, b, nbr, -1, BLOCKED)
-    torch.testing.assert_close(out, reference.conv_forward(x.features, w, b, nbr, -1), rtol=1e-5, atol=1e-5)
-    t = torch.ops.sgn.invert_map(nbr, x.num_sites)
-    g = torch.randn(out.shape)
-    wt = w.transpose(1, 2).contiguous()
-    torch.testing.assert_close(torch.ops.sgn.conv_forward(g, wt, None, t, -1, BLOCKED),
-                               reference.conv_forward(g, wt, None, t, -1), rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(torch.ops.sgn.conv_weight_grad(x.features, g, nbr, -1, BLOCKED),
-                               reference.conv_weight_grad(x.features, g, nbr, -1), rtol=1e-4, atol=1e-4)
+    check_strided_conv_and_transpose(BLOCKED, 32, 48, torch.float32, tol=1e-5, wgrad_tol=1e-4)
 
 
 def test_blocked_conv_is_bit_identical_for_any_thread_count():

@@ -8,8 +8,7 @@ import torch.nn.functional as F
 
 import sgn.sparse as sp
 from sgn.sparse import ops, reference
-from tests.helpers import random_sparse
-from tests.helpers import at_sites
+from tests.helpers import at_sites, check_strided_conv_and_transpose, random_sparse
 
 cpp = pytest.importorskip("sgn._C")
 
@@ -42,19 +41,7 @@ def test_device_conv_code_matches_dense_conv3d_with_gradients(algo, kernel, cin,
 
 @pytest.mark.parametrize("algo", sorted(DEVICE_ALGOS), ids=list(DEVICE_ALGOS.values()))
 def test_device_conv_code_on_a_strided_map_and_its_transpose(algo):
-    dense, mask, x = random_sparse(3, (9, 8, 7), 6, 0.25, seed=4)
-    out_coords, nbr = torch.ops.sgn.conv_map(x.coords, list(x.spatial_shape), 3, [3, 3, 3], [2, 2, 2], [1, 1, 1],
-                                             [1, 1, 1], [5, 4, 4])
-    w, b = torch.randn(27, 6, 7, dtype=torch.float64), torch.randn(7, dtype=torch.float64)
-    out = torch.ops.sgn.conv_forward(x.features, w, b, nbr, -1, algo)
-    torch.testing.assert_close(out, reference.conv_forward(x.features, w, b, nbr, -1), rtol=1e-10, atol=1e-10)
-    t = torch.ops.sgn.invert_map(nbr, x.num_sites)
-    g = torch.randn(out.shape, dtype=torch.float64)
-    wt = w.transpose(1, 2).contiguous()
-    torch.testing.assert_close(torch.ops.sgn.conv_forward(g, wt, None, t, -1, algo),
-                               reference.conv_forward(g, wt, None, t, -1), rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(torch.ops.sgn.conv_weight_grad(x.features, g, nbr, -1, algo),
-                               reference.conv_weight_grad(x.features, g, nbr, -1), rtol=1e-10, atol=1e-10)
+    check_strided_conv_and_transpose(algo, 6, 7, torch.float64, tol=1e-10, wgrad_tol=1e-10)
 
 
 def test_device_weight_gradient_sums_fixed_chunks_of_rows():
