@@ -179,7 +179,7 @@ inline PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K) {
   return pl;
 }
 
-// gw [K, cin, cout] = sum_i x[nbr[i, k]]^T g[i]; gw is written, not accumulated into. Work
+// gw [K, cin, cout] += sum_i x[nbr[i, k]]^T g[i], into a zeroed gw (the caller's at::zeros). Work
 // items are (offset, channel group); the channel groups only split the work
 // (each gw element is summed over its offset's pairs in row order whatever the grouping).
 template <typename ParallelFor>
@@ -192,7 +192,6 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
   while (K * n_groups < 4 * threads && n_blocks / (2 * n_groups) >= kGroupBlocks) n_groups *= 2;
   const int64_t group_blocks = (n_blocks + n_groups - 1) / n_groups;
   const PairLists pl = pair_lists(nbr, n_out, K);
-  std::fill(gw, gw + K * cin * cout, 0.f);
   parallel_for(K * n_groups, [&](int64_t item) {
     const int64_t k = item / n_groups, grp = item % n_groups;
     const int64_t b0 = grp * group_blocks, b1 = std::min(n_blocks, b0 + group_blocks);
