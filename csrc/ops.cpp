@@ -40,6 +40,7 @@ TORCH_LIBRARY(sgn, m) {
   m.def("scatter_sum(Tensor src, Tensor index, int dim_size) -> Tensor");
   m.def("scatter_count(Tensor index, int dim_size) -> Tensor");
   m.def("scatter_max(Tensor src, Tensor index, int dim_size) -> (Tensor, Tensor)");
+  m.def("upsample_head(Tensor x, Tensor norm_weight, Tensor norm_bias, Tensor weight, Tensor bias, float eps) -> Tensor");
 }
 
 // `import sgn._C` loads this library, which registers the ops above; the module itself is empty.

@@ -19,31 +19,10 @@
 #include <cstring>
 #include <vector>
 
+#include "common/vec_cpu.h"
+
 namespace sgn {
 namespace blocked {
-
-template <int W>
-struct VecOf;
-template <>
-struct VecOf<8> {
-  typedef float type __attribute__((vector_size(32)));
-  typedef float unaligned __attribute__((vector_size(32), aligned(4), may_alias));
-};
-template <>
-struct VecOf<16> {
-  typedef float type __attribute__((vector_size(64)));
-  typedef float unaligned __attribute__((vector_size(64), aligned(4), may_alias));
-};
-
-// Unaligned vector loads and stores (a plain vmovups: no copy through the stack).
-template <int W>
-inline __attribute__((always_inline)) typename VecOf<W>::type loadv(const float* p) {
-  return *reinterpret_cast<const typename VecOf<W>::unaligned*>(p);
-}
-template <int W>
-inline __attribute__((always_inline)) void storev(float* p, typename VecOf<W>::type v) {
-  *reinterpret_cast<typename VecOf<W>::unaligned*>(p) = v;
-}
 
 // acc rows dst[r] (at column c0) += sum_ci src[r][ci] * w[ci, c0 ..]; w row stride ldw.
 template <int W, int MR, int NV>

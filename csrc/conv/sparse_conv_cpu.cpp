@@ -220,9 +220,6 @@ void weight_grad_gemm(const scalar_t* x, const scalar_t* g, const int32_t* nbr, 
 // the GEMM path would be bound by its gathers (the SVPN's 16 channels). float32 with
 // Cout in {8, 16, 24, 32} uses vector kernels, the widest the CPU runs (AVX-512, AVX2+FMA
 // or baseline; chosen at run time); other cases use the generic loop.
-using blocked::loadv;
-using blocked::storev;
-using blocked::VecOf;
 
 // Four independent accumulator sets over the input channels hide the FMA latency (one
 // chain per output vector would wait on every previous FMA).

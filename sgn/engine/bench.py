@@ -152,6 +152,11 @@ def _conv_weight_grad_flops(x, grad_out, nbr, centre, algo=0, out_val=None) -> i
     return 2 * _pairs(nbr) * int(x.shape[1]) * int(grad_out.shape[1])
 
 
+def _upsample_head_flops(x, norm_weight, norm_bias, weight, bias, eps, out_val=None) -> int:
+    # the Linear's multiply-adds at every output voxel, as the op-by-op form's counted matmul
+    return 2 * 8 * int(x.shape[:4].numel()) * int(weight.shape[1]) * int(weight.shape[0])
+
+
 def sparse_flop_formulas() -> dict[Any, Any]:
     """FLOP formulas of our sparse ops for ``FlopCounterMode(custom_mapping=...)`` (they read the
     neighbour map, so they get the real tensors); empty without the C++ extension, where the
@@ -160,9 +165,10 @@ def sparse_flop_formulas() -> dict[Any, Any]:
 
     if not ops.extension_loaded():
         return {}
-    for fn in (_conv_forward_flops, _conv_weight_grad_flops):
+    for fn in (_conv_forward_flops, _conv_weight_grad_flops, _upsample_head_flops):
         fn._get_raw = True  # type: ignore[attr-defined]
-    return {torch.ops.sgn.conv_forward: _conv_forward_flops, torch.ops.sgn.conv_weight_grad: _conv_weight_grad_flops}
+    return {torch.ops.sgn.conv_forward: _conv_forward_flops, torch.ops.sgn.conv_weight_grad: _conv_weight_grad_flops,
+            torch.ops.sgn.upsample_head: _upsample_head_flops}
 
 
 class StageFlops:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from sgn.models.mssp import SDB
+from sgn.sparse.output_head import upsample_head
 
 
 class GeometryHead(nn.Module):
@@ -48,8 +48,7 @@ class OutputHead(nn.Module):
         self.linear = nn.Linear(channels, num_classes)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # channels-last: 4x faster trilinear on CPU, and LayerNorm then reads contiguous rows
-        x = x.contiguous(memory_format=torch.channels_last_3d)
-        up = F.interpolate(x, scale_factor=2, mode="trilinear", align_corners=True)
-        out = self.linear(self.norm(up.permute(0, 2, 3, 4, 1)))
+        # one pass over the 1:1 grid (sgn.sparse.output_head), from channels-last features
+        x = x.contiguous(memory_format=torch.channels_last_3d).permute(0, 2, 3, 4, 1)
+        out = upsample_head(x, self.norm.weight, self.norm.bias, self.linear.weight, self.linear.bias, self.norm.eps)
         return out.permute(0, 4, 1, 2, 3)

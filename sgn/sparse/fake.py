@@ -52,3 +52,8 @@ def register() -> None:
         u = torch.library.get_ctx().new_dynamic_size()
         return (coords.new_empty(u, 4), coords.new_empty(coords.shape[0], dtype=torch.long),
                 coords.new_empty(u, dtype=torch.long))
+
+    @torch.library.register_fake(lib + "upsample_head")
+    def _(x, norm_weight, norm_bias, weight, bias, eps):
+        B, X, Y, Z, _ = x.shape
+        return x.new_empty(B, 2 * X, 2 * Y, 2 * Z, weight.shape[0])

@@ -109,7 +109,7 @@ def _dispatch(name: str) -> Callable:
 
 
 OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_forward", "conv_weight_grad",
-       "scatter_sum", "scatter_count", "scatter_max", "unique_coords")
+       "scatter_sum", "scatter_count", "scatter_max", "unique_coords", "upsample_head")
 
 subm_map = _dispatch("subm_map")
 conv_map = _dispatch("conv_map")
@@ -120,3 +120,4 @@ scatter_sum = _dispatch("scatter_sum")
 scatter_count = _dispatch("scatter_count")
 scatter_max = _dispatch("scatter_max")
 unique_coords = _dispatch("unique_coords")
+upsample_head = _dispatch("upsample_head")

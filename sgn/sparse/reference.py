@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import torch
 
+import torch.nn.functional as F
+
 from sgn.sparse.geometry import decode_keys, encode_keys, kernel_offsets
 
 
@@ -165,3 +167,14 @@ def unique_coords(coords: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tor
     keys = encode_keys(c, extent[1:], extent[0])
     uk, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
     return decode_keys(uk, extent[1:], extent[0]).to(coords.dtype), inverse, counts
+
+
+def upsample_head(x: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.Tensor, weight: torch.Tensor,
+                  bias: torch.Tensor, eps: float) -> torch.Tensor:
+    """``Linear(LayerNorm(trilinear x2, align_corners))``: x [B, X, Y, Z, C] -> [B, 2X, 2Y, 2Z, K]."""
+    B, X, Y, Z, _ = x.shape
+    if 0 in (X, Y, Z):  # interpolate refuses empty volumes
+        return x.new_zeros(B, 2 * X, 2 * Y, 2 * Z, weight.shape[0])
+    up = F.interpolate(x.permute(0, 4, 1, 2, 3), scale_factor=2, mode="trilinear", align_corners=True)
+    h = F.layer_norm(up.permute(0, 2, 3, 4, 1), (x.shape[-1],), norm_weight, norm_bias, eps)
+    return F.linear(h, weight, bias).contiguous()

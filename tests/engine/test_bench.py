@@ -66,3 +66,19 @@ def test_sgn_bench_refuses_bad_arguments(capsys):
     assert "--repeats must be at least 1" in capsys.readouterr().err
     assert main(["bench", "--config", "sgn_tiny", "--seed-ratio", "2"]) == 1
     assert "--seed-ratio must be in (0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not ops.extension_loaded(), reason="the C++ extension is not built")
+def test_the_fused_head_counts_the_flops_of_its_linear_as_the_op_by_op_form():
+    from sgn.models.heads import OutputHead
+
+    head = OutputHead(16, 5)
+    x = torch.randn(1, 16, 3, 4, 2)
+    prev = sp.get_backend()
+    try:
+        sp.set_backend("cpp")
+        fused = count_flops(lambda: head(x))
+        sp.set_backend("torch")
+        assert fused == count_flops(lambda: head(x)) == 2 * (6 * 8 * 4) * 16 * 5
+    finally:
+        sp.set_backend(prev)
