@@ -196,10 +196,14 @@ class SegHead3D(nn.Module):
             t = b2(self._conv_xyz(c2, F.relu(b1(self._conv_xyz(c1, x)))))
             y = t if y is None else y + t
         x = F.relu(x + y)
+        # the guidance conv and the occupancy conv read the same x with the same 3x3x3 window:
+        # one conv with both outputs (torch's single-output conv3d takes its slow path)
         g = self.guidance_layer
-        guidance = g[2](g[1](self._conv_xyz(g[0], x)))
-        occ = self._conv_xyz(self.conv_classes, x)[:, 0]
-        return occ, guidance
+        w = torch.cat([g[0].weight, self.conv_classes.weight]).permute(0, 1, 3, 4, 2)
+        b = torch.cat([g[0].bias, self.conv_classes.bias])
+        both = F.conv3d(x, w, b, 1, 1)
+        n = g[0].out_channels
+        return both[:, n], g[2](g[1](both[:, :n]))
 
 
 # --------------------------------------------------------------------------- SVPN
@@ -232,8 +236,11 @@ class PointVoxelizer(nn.Module):
         n_vox = uniq.shape[0]
         centre = scatter_mean(p, inverse, n_vox)
         corner = self.lower + idx.to(p.dtype) * self.voxel_size
-        feats = self.point_mlp(torch.cat([p, p - centre[inverse], p - corner], 1))
-        vox = scatter_mean(feats, inverse, n_vox)
+        lin1, norm, _, lin2 = self.point_mlp
+        h = norm(lin1(torch.cat([p, p - centre[inverse], p - corner], 1))).relu_()
+        # the MLP's last Linear commutes with the voxel mean (every voxel holds a point), so it
+        # runs on the N_v means instead of the P points: one [P, 16] pass fewer
+        vox = lin2(scatter_mean(h, inverse, n_vox))
         return SparseTensor(vox, uniq, self.grid_size, batch_size, check=False)
 
 
