@@ -2,6 +2,7 @@
 
     python benchmarks/bench_sparse_conv.py            # full run (a few minutes on 2 cores)
     python benchmarks/bench_sparse_conv.py --quick    # smoke run (seconds)
+    python benchmarks/bench_sparse_conv.py --threads 1 --alternate 5   # + W1 ours / spconv in 5 alternating rounds
     python benchmarks/bench_sparse_conv.py --device cuda   # on a GPU: ours vs our torch backend
                                                            # on the same GPU vs dense cuDNN Conv3d
 
@@ -241,6 +242,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/sparse_conv[_cuda].json)")
+    ap.add_argument("--alternate", type=int, default=0, metavar="N",
+                    help="also time W1 (the 128->128 k3 15%% case) forward+backward in N rounds alternating ours "
+                         "and spconv (CPU), for ratios that a drifting machine speed does not bias")
     args = ap.parse_args(argv)
     global DEVICE
     DEVICE = torch.device(args.device)
@@ -275,6 +279,8 @@ def main(argv=None) -> int:
         results.append(dict(case=case.name, sites=case.coords.shape[0], ours=bench_ours(case, repeats),
                             spconv=ref, dense=bench_dense(case, repeats)))
     scatter = bench_scatter(120000 // (s * s), 16, repeats)
+    w1 = next(c for c in cases if c.name.startswith("(a)") and c.name.endswith(" 15%"))
+    alternating = alternate_w1(w1, args.alternate, repeats) if args.alternate > 0 else None
     gpu = torch.cuda.get_device_name(DEVICE) if DEVICE.type == "cuda" else None
     report = dict(machine=dict(platform=platform.platform(), threads=args.threads, torch=torch.__version__,
                                device=str(DEVICE), gpu=gpu, backend=sp.backend_info()["backend"],
@@ -282,6 +288,8 @@ def main(argv=None) -> int:
                                spconv=None if spconv is None else getattr(spconv, "__version__", "2.3.8")),
                   reference="spconv 2.3.8" if DEVICE.type == "cpu" else "sgn torch backend (same GPU)",
                   quick=args.quick, repeats=repeats, conv=results, scatter=scatter)
+    if alternating is not None:
+        report["w1_alternating"] = alternating
     if spconv is None and DEVICE.type == "cpu":
         report["spconv_skipped"] = SPCONV_ERROR
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
@@ -290,6 +298,20 @@ def main(argv=None) -> int:
     print_table(report)
     print(f"\nwrote {args.out}")
     return 0
+
+
+def alternate_w1(case: Case, rounds: int, repeats: int) -> dict:
+    """W1 forward+backward, ours then spconv, ``rounds`` times (each a median of ``repeats``)."""
+    if spconv is None or DEVICE.type != "cpu":
+        return dict(case=case.name, skipped="spconv is not installed" if spconv is None else "CPU only")
+    ours, theirs = [], []
+    for r in range(rounds):
+        print(f"alternating W1, round {r + 1} of {rounds} ...", file=sys.stderr, flush=True)
+        ours.append(bench_ours(case, repeats)["fwd_bwd_ms"])
+        theirs.append(bench_spconv(case, repeats)["fwd_bwd_ms"])
+    ratios = [t / o for o, t in zip(ours, theirs)]
+    return dict(case=case.name, ours_fwd_bwd_ms=ours, spconv_fwd_bwd_ms=theirs, ratios=ratios,
+                median_ratio=statistics.median(ratios))
 
 
 def fmt(v, nd=1):
@@ -324,6 +346,16 @@ def print_table(report: dict) -> None:
     for r in report["scatter"]:
         print(f"| {r['op']:<40} | {r['ours_ms']:>8.2f} | {r['ref_ms']:>12.2f} | {r['ref_ms'] / r['ours_ms']:>8.1f} | "
               f"{r['ref']} |")
+    alt = report.get("w1_alternating")
+    if alt is not None:
+        print()
+        if "skipped" in alt:
+            print(f"W1 alternating: skipped ({alt['skipped']})")
+        else:
+            ours, theirs, ratios = alt["ours_fwd_bwd_ms"], alt["spconv_fwd_bwd_ms"], alt["ratios"]
+            print(f"W1 {alt['case']} forward+backward, {len(ratios)} rounds alternating: ours "
+                  f"{min(ours):.1f}-{max(ours):.1f} ms, spconv {min(theirs):.1f}-{max(theirs):.1f} ms, "
+                  f"spconv / ours {min(ratios):.2f}-{max(ratios):.2f}x (median {alt['median_ratio']:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
 //     (each row's offsets in order k = 0 .. K-1).
 //   weight gradient: the map's pairs grouped by offset once; gw[k] in blocks of MR input
 //     channels x NV vectors of outputs, each summed in registers over the offset's pairs in
-//     row order, 64 pairs at a time. Work items are (offset, channel group). Every element
+//     row order, 64 pairs at a time (their rows packed into panels first). Work items are (offset, channel group). Every element
 //     of gw has one fixed reduction order, so the result is the same for any thread count,
 //     without per-chunk partial sums.
 //
@@ -44,19 +44,19 @@ inline __attribute__((always_inline)) void fwd_block(const float* const* src, fl
     for (int v = 0; v < NV; ++v) storev<W>(dst[r] + W * v, loadv<W>(dst[r] + W * v) + acc[r][v]);
 }
 
-// gw rows r < MR (row stride ldg) += sum_p xs[p][xo + r] * gs[p][go ..]: the pairs' input
-// rows and output-gradient rows by pointer.
+// gw rows r < MR (row stride ldg) += sum_p xp[p * ldx + r] * gp[p * ldgp ..]: the pairs'
+// input rows and output-gradient rows packed into panels (fixed strides, no pointer loads).
 template <int W, int MR, int NV>
-inline __attribute__((always_inline)) void wgrad_block(const float* const* xs, int64_t xo, const float* const* gs,
-                                                       int64_t go, int64_t np, float* gw, int64_t ldg) {
+inline __attribute__((always_inline)) void wgrad_block(const float* xp, int64_t ldx, const float* gp, int64_t ldgp,
+                                                       int64_t np, float* gw, int64_t ldg) {
   using V = typename VecOf<W>::type;
   V acc[MR][NV];
   for (int r = 0; r < MR; ++r)
     for (int v = 0; v < NV; ++v) acc[r][v] = V{};
   for (int64_t p = 0; p < np; ++p) {
     V gv[NV];
-    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gs[p] + go + W * v);
-    const float* xr = xs[p] + xo;
+    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gp + p * ldgp + W * v);
+    const float* xr = xp + p * ldx;
     for (int r = 0; r < MR; ++r)
       for (int v = 0; v < NV; ++v) acc[r][v] += xr[r] * gv[v];
   }
@@ -65,7 +65,7 @@ inline __attribute__((always_inline)) void wgrad_block(const float* const* xs, i
 }
 
 using fwd_fn = void (*)(const float* const*, float* const*, const float*, int64_t, int64_t);
-using wgrad_fn = void (*)(const float* const*, int64_t, const float* const*, int64_t, int64_t, float*, int64_t);
+using wgrad_fn = void (*)(const float*, int64_t, const float*, int64_t, int64_t, float*, int64_t);
 
 // One ISA's kernels: W floats per vector, blocks of up to MR rows x NV vectors.
 struct Kernels {
@@ -175,19 +175,21 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
     const int64_t k = item / n_groups, grp = item % n_groups;
     const int64_t b0 = grp * group_blocks, b1 = std::min(n_blocks, b0 + group_blocks);
     if (b0 >= b1) return;
-    const float* xs[kPairChunk];
-    const float* gs[kPairChunk];
+    // the chunk's input rows (the group's channels) and output-gradient rows, packed
+    const int64_t ci0 = b0 * MR, gc = std::min(cin, b1 * MR) - ci0;
+    std::vector<float> xpanel(kPairChunk * gc), gpanel(kPairChunk * cout);
     for (int64_t p0 = pl.start[k]; p0 < pl.start[k + 1]; p0 += kPairChunk) {
       const int64_t np = std::min(kPairChunk, pl.start[k + 1] - p0);
       for (int64_t p = 0; p < np; ++p) {
-        xs[p] = x + (int64_t)pl.cols[p0 + p] * cin;
-        gs[p] = g + (int64_t)pl.rows[p0 + p] * cout;
+        std::memcpy(xpanel.data() + p * gc, x + (int64_t)pl.cols[p0 + p] * cin + ci0, sizeof(float) * gc);
+        std::memcpy(gpanel.data() + p * cout, g + (int64_t)pl.rows[p0 + p] * cout, sizeof(float) * cout);
       }
       for (int64_t c0 = 0; c0 < cout; c0 += cols) {
         const int64_t nv = std::min(cols, cout - c0) / kr.W;
         for (int64_t b = b0; b < b1; ++b) {
           const int64_t m = std::min(MR, cin - b * MR);
-          kr.wgrad[m - 1][nv - 1](xs, b * MR, gs, c0, np, gw + (k * cin + b * MR) * cout + c0, cout);
+          kr.wgrad[m - 1][nv - 1](xpanel.data() + (b * MR - ci0), gc, gpanel.data() + c0, cout, np,
+                                  gw + (k * cin + b * MR) * cout + c0, cout);
         }
       }
     }

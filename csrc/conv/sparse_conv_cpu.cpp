@@ -338,9 +338,9 @@ SGN_FUSED_VARIANT(base, )
   };                                                                                                                  \
   template <int MR, int NV>                                                                                           \
   struct blocked_wgrad_##NAME {                                                                                       \
-    TARGET static void run(const float* const* xs, int64_t xo, const float* const* gs, int64_t go, int64_t np,        \
-                           float* gw, int64_t ldg) {                                                                  \
-      blocked::wgrad_block<W_, MR, NV>(xs, xo, gs, go, np, gw, ldg);                                                  \
+    TARGET static void run(const float* xp, int64_t ldx, const float* gp, int64_t ldgp, int64_t np, float* gw,       \
+                           int64_t ldg) {                                                                             \
+      blocked::wgrad_block<W_, MR, NV>(xp, ldx, gp, ldgp, np, gw, ldg);                                               \
     }                                                                                                                 \
     static blocked::wgrad_fn get() { return &run; }                                                                   \
   };

@@ -1,0 +1,34 @@
+"""benchmarks/bench_sparse_conv.py runs (a quick in-process run, with the W1 alternation)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import torch
+
+from tests.helpers import REPO
+
+
+def test_quick_run_writes_every_case_and_the_w1_alternation(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location(
+        "bench_sparse_conv", os.path.join(REPO, "benchmarks", "bench_sparse_conv.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "sparse.json"
+    threads = torch.get_num_threads()
+    try:
+        assert bench.main(["--quick", "--threads", "1", "--alternate", "2", "--out", str(out)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    report = json.loads(out.read_text())
+    assert [r["case"][:3] for r in report["conv"]] == ["(a)", "(b)", "(d)", "(c)"]
+    assert all(r["ours"]["fwd_bwd_ms"] > 0 for r in report["conv"])
+    alt = report["w1_alternating"]
+    assert alt["case"].startswith("(a)") and alt["case"].endswith("15%")
+    if bench.spconv is None:
+        assert alt["skipped"] == "spconv is not installed"
+    else:
+        assert len(alt["ratios"]) == 2 and alt["median_ratio"] > 0
+    assert "W1" in capsys.readouterr().out
