@@ -6,9 +6,9 @@
 //     (each row's offsets in order k = 0 .. K-1).
 //   weight gradient: the map's pairs grouped by offset once; gw[k] in blocks of MR input
 //     channels x NV vectors of outputs, each summed in registers over the offset's pairs in
-//     row order, 64 pairs at a time (their rows packed into panels first). Work items are (offset, channel group). Every element
-//     of gw has one fixed reduction order, so the result is the same for any thread count,
-//     without per-chunk partial sums.
+//     row order, 64 pairs at a time (their rows packed into panels first). Work items are
+//     (offset, channel group). Every element of gw has one fixed reduction order, so the
+//     result is the same for any thread count, without per-chunk partial sums.
 //
 // Vectors are GCC vector extensions of W floats (8: AVX2, 16: AVX-512); the kernels are
 // compiled per ISA (SGN_BLOCKED_VARIANT) and picked at run time.

@@ -1,9 +1,8 @@
 // The fused output head, upsample_head: out[B, 2X, 2Y, 2Z, K] = Linear(LayerNorm(trilinear x2
 // with align_corners (x)) for x[B, X, Y, Z, C]. CPU in upsample_head_cpu.cpp, CUDA in
-// upsample_head_cuda.cu; the arithmetic they share is below.
+// upsample_head_cuda.cu; the arithmetic they share (the source taps) is below.
 #pragma once
 
-#include <cmath>
 #include <cstdint>
 
 #include "common/checks.h"
@@ -43,49 +42,6 @@ SGN_HD_FORCE Taps<T> taps(int64_t o, int64_t n_in, int64_t n_out) {
   l1 = l1 < T(0) ? T(0) : (l1 > T(1) ? T(1) : l1);
   t.l1 = l1, t.l0 = T(1) - l1;
   return t;
-}
-
-// LayerNorm of one row v[0..C) in place: (v - mean) / sqrt(var + eps) * gamma + beta with the
-// biased variance (torch's), two passes over the row. The sums run in kLanes interleaved
-// partial sums, so a compiler vectorises them without reassociating.
-constexpr int kLanes = 8;
-
-template <typename T>
-SGN_HD_FORCE void layer_norm_row(T* v, int64_t C, const T* gamma, const T* beta, T eps) {
-  T mean = T(0);
-  {
-    T part[kLanes];
-    for (int j = 0; j < kLanes; ++j) part[j] = T(0);
-    int64_t c = 0;
-    for (; c + kLanes <= C; c += kLanes)
-      for (int j = 0; j < kLanes; ++j) part[j] += v[c + j];
-    for (int j = 0; j < kLanes; ++j) mean += part[j];
-    for (; c < C; ++c) mean += v[c];
-    mean /= T(C);
-  }
-  T var = T(0);
-  {
-    T part[kLanes];
-    for (int j = 0; j < kLanes; ++j) part[j] = T(0);
-    int64_t c = 0;
-    for (; c + kLanes <= C; c += kLanes)
-      for (int j = 0; j < kLanes; ++j) {
-        const T d = v[c + j] - mean;
-        part[j] += d * d;
-      }
-    for (int j = 0; j < kLanes; ++j) var += part[j];
-    for (; c < C; ++c) {
-      const T d = v[c] - mean;
-      var += d * d;
-    }
-    var /= T(C);
-  }
-#ifdef __CUDA_ARCH__
-  const T rstd = T(1) / sqrt(var + eps);
-#else
-  const T rstd = T(1) / std::sqrt(var + eps);
-#endif
-  for (int64_t c = 0; c < C; ++c) v[c] = (v[c] - mean) * rstd * gamma[c] + beta[c];
 }
 
 }  // namespace head

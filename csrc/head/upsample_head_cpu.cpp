@@ -9,6 +9,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <vector>
 
@@ -55,6 +56,47 @@ struct Head {
   T eps;
 };
 
+// The four input z-lines (rows of Z * C) an output y-row of plane (b, ox) blends:
+// (x tap, y tap) = (0, 0), (0, 1), (1, 0), (1, 1).
+template <typename T>
+inline __attribute__((always_inline)) std::array<const T*, 4> source_rows(const Head<T>& h, int64_t b,
+                                                                          const head::Taps<T>& tx,
+                                                                          const head::Taps<T>& ty) {
+  const int64_t ZC = h.Z * h.C;
+  const auto at = [&](int64_t ix, int64_t iy) { return h.x + ((b * h.X + ix) * h.Y + iy) * ZC; };
+  return {at(tx.i0, ty.i0), at(tx.i0, ty.i1), at(tx.i1, ty.i0), at(tx.i1, ty.i1)};
+}
+
+// LayerNorm of one row v[0..C) in place: (v - mean) / sqrt(var + eps) * gamma + beta with the
+// biased variance (torch's), two passes over the row, each summed in kLanes interleaved
+// partial sums.
+constexpr int kLanes = 8;
+
+template <typename T>
+inline __attribute__((always_inline)) T lane_sum(const T* v, int64_t C, T shift, bool square) {
+  T part[kLanes] = {};
+  int64_t c = 0;
+  for (; c + kLanes <= C; c += kLanes)
+    for (int j = 0; j < kLanes; ++j) {
+      const T d = v[c + j] - shift;
+      part[j] += square ? d * d : d;
+    }
+  T s = T(0);
+  for (int j = 0; j < kLanes; ++j) s += part[j];
+  for (; c < C; ++c) {
+    const T d = v[c] - shift;
+    s += square ? d * d : d;
+  }
+  return s;
+}
+
+template <typename T>
+inline __attribute__((always_inline)) void layer_norm_row(T* v, int64_t C, const T* gamma, const T* beta, T eps) {
+  const T mean = lane_sum(v, C, T(0), false) / T(C);
+  const T rstd = T(1) / std::sqrt(lane_sum(v, C, mean, true) / T(C) + eps);
+  for (int64_t c = 0; c < C; ++c) v[c] = (v[c] - mean) * rstd * gamma[c] + beta[c];
+}
+
 // v[(oy - oy0) * 2Z + oz, :] for output rows oy0 <= oy < oy1 of plane (b, ox), normalised;
 // row: scratch of Z * C (+ 2 * 2Z for the float path's per-voxel statistics).
 template <typename T>
@@ -64,10 +106,7 @@ inline __attribute__((always_inline)) void tile_rows(const Head<T>& h, int64_t b
   const auto tx = head::taps<T>(ox, h.X, 2 * h.X);
   for (int64_t oy = oy0; oy < oy1; ++oy) {
     const auto ty = head::taps<T>(oy, Y, 2 * Y);
-    const T* p00 = h.x + ((b * h.X + tx.i0) * Y + ty.i0) * ZC;
-    const T* p01 = h.x + ((b * h.X + tx.i0) * Y + ty.i1) * ZC;
-    const T* p10 = h.x + ((b * h.X + tx.i1) * Y + ty.i0) * ZC;
-    const T* p11 = h.x + ((b * h.X + tx.i1) * Y + ty.i1) * ZC;
+    const auto [p00, p01, p10, p11] = source_rows(h, b, tx, ty);
     for (int64_t q = 0; q < ZC; ++q)
       row[q] = tx.l0 * (ty.l0 * p00[q] + ty.l1 * p01[q]) + tx.l1 * (ty.l0 * p10[q] + ty.l1 * p11[q]);
     T* vy = v + (oy - oy0) * OZ * C;
@@ -77,7 +116,7 @@ inline __attribute__((always_inline)) void tile_rows(const Head<T>& h, int64_t b
       const T* r1 = row + tz.i1 * C;
       T* vv = vy + oz * C;
       for (int64_t c = 0; c < C; ++c) vv[c] = tz.l0 * r0[c] + tz.l1 * r1[c];
-      head::layer_norm_row(vv, C, h.gamma, h.beta, h.eps);
+      layer_norm_row(vv, C, h.gamma, h.beta, h.eps);
     }
   }
 }
@@ -100,10 +139,7 @@ inline __attribute__((always_inline)) void tile_rows_vec(const Head<float>& h, i
   const auto tx = head::taps<float>(ox, h.X, 2 * h.X);
   for (int64_t oy = oy0; oy < oy1; ++oy) {
     const auto ty = head::taps<float>(oy, Y, 2 * Y);
-    const float* p00 = h.x + ((b * h.X + tx.i0) * Y + ty.i0) * ZC;
-    const float* p01 = h.x + ((b * h.X + tx.i0) * Y + ty.i1) * ZC;
-    const float* p10 = h.x + ((b * h.X + tx.i1) * Y + ty.i0) * ZC;
-    const float* p11 = h.x + ((b * h.X + tx.i1) * Y + ty.i1) * ZC;
+    const auto [p00, p01, p10, p11] = source_rows(h, b, tx, ty);
     for (int64_t q = 0; q < ZC; q += kW)
       storev<kW>(row + q, tx.l0 * (ty.l0 * loadv<kW>(p00 + q) + ty.l1 * loadv<kW>(p01 + q)) +
                               tx.l1 * (ty.l0 * loadv<kW>(p10 + q) + ty.l1 * loadv<kW>(p11 + q)));
