@@ -24,6 +24,9 @@ inline void define_op_schemas(torch::Library& m) {
   m.def("scatter_sum(Tensor src, Tensor index, SymInt dim_size) -> Tensor");
   m.def("scatter_count(Tensor index, SymInt dim_size) -> Tensor");
   m.def("scatter_max(Tensor src, Tensor index, SymInt dim_size) -> (Tensor, Tensor)");
+  m.def("voxelize(Tensor points, float[] voxel_size, float[] range_min, int[] grid_size, int[] point_axes, "
+        "int max_voxels, int max_points, bool empty_mean=False, ScalarType? voxel_dtype=None) -> "
+        "(Tensor, Tensor, Tensor, Tensor)");
   m.def("upsample_head(Tensor x, Tensor norm_weight, Tensor norm_bias, Tensor weight, Tensor bias, float eps) -> Tensor");
 }
 

@@ -6,12 +6,14 @@
   torch_scatter``).
 
 For code that cannot be edited, :func:`install` makes ``import spconv`` / ``import torch_scatter``
-(and their submodules) resolve to these in this process. It is opt-in: ``import sgn`` never does it.
+(and their submodules) resolve to these in this process, and ``from cumm import tensorview`` to
+:mod:`sgn.compat.cumm` where the real cumm is not installed. It is opt-in: ``import sgn`` never does it.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 
 # name -> module of ours, for everything that spconv / torch_scatter code imports
@@ -22,6 +24,7 @@ _SPCONV = {
     "spconv.utils": "sgn.compat.spconv.utils",
     "spconv.pytorch": "sgn.compat.spconv.pytorch",
     "spconv.pytorch.conv": "sgn.compat.spconv.pytorch.conv",
+    "spconv.pytorch.cppcore": "sgn.compat.spconv.pytorch.cppcore",
     "spconv.pytorch.core": "sgn.compat.spconv.pytorch.core",
     "spconv.pytorch.functional": "sgn.compat.spconv.pytorch.functional",
     "spconv.pytorch.modules": "sgn.compat.spconv.pytorch.modules",
@@ -30,6 +33,8 @@ _SPCONV = {
     "spconv.pytorch.tables": "sgn.compat.spconv.pytorch.tables",
     "spconv.pytorch.utils": "sgn.compat.spconv.pytorch.utils",
 }
+# cumm.tensorview, which spconv's point-to-voxel callers use: ours only where the real cumm is absent
+_CUMM = {"cumm": "sgn.compat.cumm", "cumm.tensorview": "sgn.compat.cumm.tensorview"}
 _TORCH_SCATTER = {name: "sgn.compat.torch_scatter" for name in (
     "torch_scatter", "torch_scatter.scatter", "torch_scatter.segment_csr", "torch_scatter.segment_coo",
     "torch_scatter.composite", "torch_scatter.utils")}
@@ -54,13 +59,23 @@ def install(spconv: bool = True, torch_scatter: bool = True) -> None:
         _check_free(_SPCONV, "spconv")
     if torch_scatter:
         _check_free(_TORCH_SCATTER, "torch_scatter")
+    if spconv and _cumm_absent():
+        wanted.update(_CUMM)
     for name, ours in wanted.items():
         sys.modules[name] = importlib.import_module(ours)
 
 
+def _cumm_absent() -> bool:
+    """No real cumm in this environment (ours may be installed already)."""
+    mod = sys.modules.get("cumm")
+    if mod is not None:
+        return getattr(mod, "__name__", None) == _CUMM["cumm"]
+    return importlib.util.find_spec("cumm") is None
+
+
 def uninstall() -> None:
     """Undo :func:`install` (for tests): the names no longer resolve to sgn's modules."""
-    for name, ours in {**_SPCONV, **_TORCH_SCATTER}.items():
+    for name, ours in {**_SPCONV, **_CUMM, **_TORCH_SCATTER}.items():
         mod = sys.modules.get(name)
         if mod is not None and getattr(mod, "__name__", None) == ours:
             del sys.modules[name]

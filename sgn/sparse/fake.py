@@ -75,3 +75,12 @@ def register() -> None:
     def _(x, norm_weight, norm_bias, weight, bias, eps):
         B, X, Y, Z, _ = x.shape
         return x.new_empty(B, 2 * X, 2 * Y, 2 * Z, weight.shape[0])
+
+    @torch.library.register_fake(lib + "voxelize")
+    def _(points, voxel_size, range_min, grid_size, point_axes, max_voxels, max_points, empty_mean=False,
+          voxel_dtype=None):
+        m = torch.library.get_ctx().new_dynamic_size()
+        dtype = points.dtype if voxel_dtype is None else voxel_dtype
+        return (points.new_empty(m, max_points, points.shape[1], dtype=dtype),
+                points.new_empty(m, len(point_axes), dtype=torch.int32), points.new_empty(m, dtype=torch.int32),
+                points.new_empty(points.shape[0], dtype=torch.long))

@@ -110,7 +110,8 @@ def _dispatch(name: str) -> Callable:
 
 
 OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_forward", "conv_weight_grad",
-       "pool_forward", "pool_max_backward", "scatter_sum", "scatter_count", "scatter_max", "unique_coords", "upsample_head")
+       "pool_forward", "pool_max_backward", "scatter_sum", "scatter_count", "scatter_max", "unique_coords", "upsample_head",
+       "voxelize")
 
 subm_map = _dispatch("subm_map")
 conv_map = _dispatch("conv_map")
@@ -124,3 +125,4 @@ scatter_count = _dispatch("scatter_count")
 scatter_max = _dispatch("scatter_max")
 unique_coords = _dispatch("unique_coords")
 upsample_head = _dispatch("upsample_head")
+voxelize = _dispatch("voxelize")

@@ -219,3 +219,65 @@ def upsample_head(x: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.T
     up = F.interpolate(x.permute(0, 4, 1, 2, 3), scale_factor=2, mode="trilinear", align_corners=True)
     h = F.layer_norm(up.permute(0, 2, 3, 4, 1), (x.shape[-1],), norm_weight, norm_bias, eps)
     return F.linear(h, weight, bias).contiguous()
+
+
+def voxelize(points: torch.Tensor, voxel_size: list[float], range_min: list[float], grid_size: list[int],
+             point_axes: list[int], max_voxels: int, max_points: int, empty_mean: bool = False,
+             voxel_dtype: torch.dtype | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Hard voxelisation: ``points [N, C]`` (float32 / float64) into ``voxels [M, max_points, C]``,
+    ``coords [M, D]`` int32 (output axis j is point column ``point_axes[j]``), ``num_points [M]``
+    int32 and ``point_voxel [N]`` int64 (-1: outside the grid or past ``max_voxels``). Voxels are
+    numbered by their first point and keep their points in input order; ``voxel_size`` /
+    ``range_min`` are rounded to float32 and the voxel of a point is
+    ``floor((p - range_min) / voxel_size)`` in the points' precision. ``empty_mean`` fills a
+    voxel's unused slots with the mean of its points."""
+    if points.dim() != 2 or points.dtype not in (torch.float32, torch.float64):
+        raise RuntimeError(f"sgn: voxelize: points must be float32 or float64 [N, C], got {points.dtype} "
+                           f"{tuple(points.shape)}")
+    dev, n, c = points.device, points.shape[0], points.shape[1]
+    vdtype = points.dtype if voxel_dtype is None else voxel_dtype
+    f32 = dict(dtype=torch.float32, device=dev)
+    size = torch.tensor(voxel_size, **f32).to(points.dtype)
+    lo = torch.tensor(range_min, **f32).to(points.dtype)
+    shape = torch.tensor(grid_size, dtype=torch.long, device=dev)
+    q = torch.floor((points[:, list(point_axes)] - lo) / size)
+    inside = ((q >= 0) & (q < shape.to(points.dtype))).all(1)
+    cell = torch.where(inside[:, None], q, torch.zeros_like(q)).long()
+    stride = torch.ones_like(shape)
+    for j in range(len(grid_size) - 2, -1, -1):
+        stride[j] = stride[j + 1] * shape[j + 1]
+    keys = torch.where(inside, (cell * stride).sum(1), torch.full_like(cell[:, 0], -1))
+    rows = torch.arange(n, device=dev)
+    uniq, inv = torch.unique(keys, return_inverse=True)
+    first = torch.full((uniq.numel(),), n, dtype=torch.long, device=dev).scatter_reduce(0, inv, rows, "amin")
+    rank = torch.empty_like(first)
+    rank[torch.argsort(first)] = torch.arange(uniq.numel(), device=dev)
+    if uniq.numel() and uniq[0] < 0:  # the key -1 of points outside: the others' ranks move down one
+        rank = torch.where(rank > rank[0], rank - 1, rank)
+        rank[0] = -1
+    point_voxel = rank[inv]
+    point_voxel = torch.where(point_voxel < max_voxels, point_voxel, torch.full_like(point_voxel, -1))
+    m = int((point_voxel.max() + 1).item()) if n else 0
+    order = torch.sort(point_voxel, stable=True).indices
+    counts = torch.bincount(point_voxel[point_voxel >= 0], minlength=m)
+    start = torch.cumsum(counts, 0) - counts + (point_voxel < 0).sum()
+    place = torch.empty_like(point_voxel)
+    place[order] = rows - torch.where(point_voxel[order] >= 0, start[point_voxel[order].clamp(min=0)], rows)
+    keep = (point_voxel >= 0) & (place < max_points)
+    voxels = torch.zeros(m, max_points, c, dtype=vdtype, device=dev)
+    voxels[point_voxel[keep], place[keep]] = points[keep].to(vdtype)
+    vkeys = torch.empty(m, dtype=torch.long, device=dev)
+    firsts = rows[(point_voxel >= 0) & (place == 0)]
+    vkeys[point_voxel[firsts]] = keys[firsts]
+    coords = ((vkeys[:, None] // stride) % shape).int()
+    num = counts.clamp(max=max_points).int()
+    if empty_mean:
+        for v in range(m):  # in slot order, as the kernels sum
+            k = int(num[v])
+            if 0 < k < max_points:
+                s = voxels[v, 0].clone()
+                for j in range(1, k):
+                    s += voxels[v, j]
+                voxels[v, k:] = s / k
+    return voxels, coords, num, point_voxel

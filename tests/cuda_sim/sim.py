@@ -156,6 +156,9 @@ def exercise_every_kernel(lib=None, dtypes=CUDA_DTYPES) -> None:
         lib.scatter_max(src, index, 7)
     lib.scatter_count(torch.randint(0, 5, (n,), generator=g), 7)
     for dtype in (torch.float32, torch.float64):
+        pts = torch.rand(90, 4, generator=g).to(dtype) * 3
+        for vdtype in (torch.float32, torch.float64):
+            lib.voxelize(pts, [0.5, 0.4, 0.3], [0.0, 0.0, 0.0], [6, 6, 6], [2, 1, 0], 20, 3, True, vdtype)
         x = torch.randn(1, 3, 2, 4, 8, generator=g).to(dtype)
         lib.upsample_head(x, torch.ones(8, dtype=dtype), torch.zeros(8, dtype=dtype),
                           torch.randn(5, 8, generator=g).to(dtype), torch.zeros(5, dtype=dtype), 1e-5)

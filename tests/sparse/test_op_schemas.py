@@ -52,6 +52,10 @@ def op_cases(n_sites: int, ops=None):
         ("scatter_sum", OPS.scatter_sum, (feats, index, 3)),
         ("scatter_count", OPS.scatter_count, (index, 3)),
         ("scatter_max", OPS.scatter_max, (feats, index, 3)),
+        ("voxelize", OPS.voxelize, (torch.rand(n, 4) * 3, [0.5, 0.4, 0.3], [0.0, 0.0, 0.0], [6, 6, 6], [2, 1, 0], 20, 3)),
+        ("voxelize mean float64", OPS.voxelize,
+         (torch.rand(n, 4, dtype=torch.float64) * 3, [0.5, 0.4, 0.3], [0.0, 0.0, 0.0], [6, 6, 6], [2, 1, 0], 20, 3,
+          True, torch.float32)),
         ("upsample_head", OPS.upsample_head,
          (x5, torch.ones(5), torch.zeros(5), torch.randn(7, 5), torch.randn(7), 1e-5)),
     ]
