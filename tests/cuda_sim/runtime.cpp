@@ -1,6 +1,7 @@
 // The CUDA simulation's runtime (see shim/cuda_sim.h): the builtins, CUDA's atomics on host
-// atomics, the grid launcher with its orders, the launch-site registry, and the Python module
-// controls (torch.ops.sgn_sim_rt.*). Also defines the op namespaces the simulation registers into.
+// atomics, launches (their checks and orders; block.cpp runs them), the launch-site registry, and
+// the Python module controls (torch.ops.sgn_sim_rt.*). Also defines the op namespaces the
+// simulation registers into.
 #include <ATen/ATen.h>
 #include <torch/library.h>
 
@@ -19,6 +20,7 @@
 #include <c10/cuda/CUDAException.h>
 
 #include "op_schemas.h"
+#include "sim_internal.h"
 
 thread_local uint3 threadIdx;
 thread_local uint3 blockIdx;
@@ -113,16 +115,14 @@ SGN_SIM_FETCH(atomicXor, unsigned long long, __atomic_fetch_xor)
 // ---------------------------------------------------------------- launcher
 namespace sgn_sim {
 
+uint64_t splitmix(uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
 namespace {
-
-enum class Order { kShuffled, kInOrder, kReversed };
-
-struct Config {
-  Order order = Order::kShuffled;
-  uint64_t seed = 0;
-  int64_t grid_cap = 0;  // > 0: at most this many blocks along x (grid-stride loops wrap)
-  int host_threads = 1;
-};
 
 struct State {
   std::mutex mu;
@@ -138,9 +138,6 @@ State& state() {
   return *s;
 }
 
-struct Trap {};
-thread_local std::string trap_message;
-
 // "const char* sgn_sim::kernel_signature() [with auto Kernel = sgn::{anonymous}::k<float>]"
 // -> "sgn::k<float>"
 std::string kernel_name(const char* signature) {
@@ -151,13 +148,6 @@ std::string kernel_name(const char* signature) {
     for (auto p = s.find(anon); p != std::string::npos; p = s.find(anon)) s.erase(p, std::strlen(anon));
   }
   return s;
-}
-
-uint64_t splitmix(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
 }
 
 // CUDA's launch limits (compute capability 9.0): the error a real launch would report.
@@ -184,9 +174,9 @@ bool register_site(const char* signature) {
 }
 
 [[noreturn]] void device_trap(const char* condition, const char* file, int line) {
-  trap_message = std::string(file) + ":" + std::to_string(line) + ": block [" + std::to_string(blockIdx.x) +
-                 ",0,0], thread [" + std::to_string(threadIdx.x) + ",0,0] Assertion `" + condition + "` failed.";
-  throw Trap{};
+  throw Fault{"device-side assert triggered: " + std::string(file) + ":" + std::to_string(line) + ": block [" +
+              std::to_string(blockIdx.x) + ",0,0], thread [" + std::to_string(threadIdx.x) + ",0,0] Assertion `" +
+              condition + "` failed."};
 }
 
 void launch_check() {
@@ -220,86 +210,10 @@ void run_grid(const char* signature, dim3 grid, dim3 block, size_t shared_bytes,
   }
   dim3 g = grid;
   if (cfg.grid_cap > 0) g.x = (unsigned int)std::min<int64_t>(g.x, cfg.grid_cap);
-  const uint64_t per_block = (uint64_t)block.x * block.y * block.z;
-  const uint64_t n_blocks = (uint64_t)g.x * g.y * g.z;
-  const uint64_t total = n_blocks * per_block;
-
-  // The order: every (block, thread) of the grid, shuffled as a whole (blocks, then threads
-  // within each, for grids too large to shuffle in one list).
-  std::mt19937_64 rng(splitmix(cfg.seed ^ splitmix(launch_no)));
-  constexpr uint64_t kWholeShuffle = uint64_t(1) << 24;
-  std::vector<uint64_t> order;
-  std::vector<uint64_t> block_order;
-  if (cfg.order == Order::kShuffled) {
-    if (total <= kWholeShuffle) {
-      order.resize(total);
-      std::iota(order.begin(), order.end(), uint64_t(0));
-      std::shuffle(order.begin(), order.end(), rng);
-    } else {
-      block_order.resize(n_blocks);
-      std::iota(block_order.begin(), block_order.end(), uint64_t(0));
-      std::shuffle(block_order.begin(), block_order.end(), rng);
-    }
-  }
-  std::vector<uint64_t> thread_order(per_block);
-  std::iota(thread_order.begin(), thread_order.end(), uint64_t(0));
-
-  auto flat_at = [&](uint64_t pos, std::vector<uint64_t>& threads_of_block, std::mt19937_64& r) -> uint64_t {
-    switch (cfg.order) {
-      case Order::kInOrder: return pos;
-      case Order::kReversed: return total - 1 - pos;
-      case Order::kShuffled:
-        if (!order.empty()) return order[pos];
-        if (pos % per_block == 0) std::shuffle(threads_of_block.begin(), threads_of_block.end(), r);
-        return block_order[pos / per_block] * per_block + threads_of_block[pos % per_block];
-    }
-    return pos;
-  };
-  auto run_one = [&](uint64_t flat) {
-    const uint64_t b = flat / per_block, t = flat % per_block;
-    blockIdx = uint3{(unsigned int)(b % g.x), (unsigned int)(b / g.x % g.y), (unsigned int)(b / ((uint64_t)g.x * g.y))};
-    threadIdx = uint3{(unsigned int)(t % block.x), (unsigned int)(t / block.x % block.y),
-                      (unsigned int)(t / ((uint64_t)block.x * block.y))};
-    blockDim = block;
-    gridDim = g;
-    body();
-  };
-
-  std::string failure;  // the first trap or exception of this launch
-  std::mutex failure_mu;
-  std::vector<uint64_t> worker_seeds(std::max(cfg.host_threads, 1));
-  for (auto& ws : worker_seeds) ws = rng();
-  auto worker = [&](int w, int n_workers) {
-    std::vector<uint64_t> threads_of_block = thread_order;
-    std::mt19937_64 r(worker_seeds[w]);
-    try {
-      // Worker w runs the order's positions w, w + n, ...; with block-wise shuffling each
-      // worker takes whole blocks so that its per-block thread order stays a permutation.
-      if (order.empty() && cfg.order == Order::kShuffled) {
-        for (uint64_t blk = (uint64_t)w; blk < n_blocks; blk += (uint64_t)n_workers)
-          for (uint64_t q = 0; q < per_block; ++q) run_one(flat_at(blk * per_block + q, threads_of_block, r));
-      } else {
-        for (uint64_t pos = (uint64_t)w; pos < total; pos += (uint64_t)n_workers)
-          run_one(flat_at(pos, threads_of_block, r));
-      }
-    } catch (const Trap&) {
-      std::lock_guard<std::mutex> lock(failure_mu);
-      if (failure.empty()) failure = "device-side assert triggered: " + trap_message + " in " + name;
-    } catch (const std::exception& e) {
-      std::lock_guard<std::mutex> lock(failure_mu);
-      if (failure.empty()) failure = "unspecified launch failure: " + std::string(e.what()) + " in " + name;
-    }
-  };
-  if (cfg.host_threads <= 1) {
-    worker(0, 1);
-  } else {
-    std::vector<std::thread> pool;
-    for (int w = 0; w < cfg.host_threads; ++w) pool.emplace_back(worker, w, cfg.host_threads);
-    for (auto& th : pool) th.join();
-  }
+  const std::string failure = execute(cfg, launch_no, g, block, shared_bytes, body);
   if (!failure.empty()) {
     std::lock_guard<std::mutex> lock(s.mu);
-    s.sticky = failure;
+    s.sticky = failure + " in " + name;
   }
 }
 

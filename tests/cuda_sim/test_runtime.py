@@ -1,6 +1,7 @@
 """The simulator itself: every (block, thread) of a launch runs once, in the order asked for,
 with the builtins a GPU gives; grid-stride loops wrap on a capped grid; CUDA's launch limits,
-atomics (values and signatures) and sticky device-side asserts."""
+atomics (values and signatures) and sticky device-side asserts. (Barriers, shared memory, warps
+and WMMA: test_block.py.)"""
 
 import subprocess
 import sys
@@ -149,7 +150,9 @@ def _compiles(body: str) -> tuple[bool, str]:
 
 @pytest.mark.parametrize("body", ["atomicAdd(q, 1ULL)", "atomicCAS(q, 0ULL, 1ULL)", "atomicAdd(f, 1.0f)",
                                   "atomicMin(reinterpret_cast<long long*>(p), (long long)threadIdx.x)",
-                                  "atomicAdd(reinterpret_cast<unsigned long long*>(p), 1ULL)"])
+                                  "atomicAdd(reinterpret_cast<unsigned long long*>(p), 1ULL)", "__syncthreads()",
+                                  "*f = __shfl_down_sync(0xffffffffu, 1.0f, 1u)", "*p = __ballot_sync(~0u, *p > 0)",
+                                  "*p = __syncthreads_or(*p > 0)", "__syncwarp()"])
 def test_calls_cuda_accepts_compile_against_the_shim(body):
     ok, err = _compiles(body)
     assert ok, err
@@ -159,9 +162,8 @@ def test_calls_cuda_accepts_compile_against_the_shim(body):
     ("atomicAdd(p, (int64_t)1)", "invalid conversion|no matching"),  # CUDA has no int64_t (long) overload
     ("atomicCAS(p, (int64_t)0, (int64_t)1)", "invalid conversion|no matching"),
     ("atomicAdd(reinterpret_cast<double*>(p), 1.0f, 2)", "no matching"),
-    ("__syncthreads()", "deleted"),
-    ("__shared__ float tile[32]", "no shared memory"),
-    ("__shfl_down_sync(0xffffffffu, 1.0f, 1u)", "deleted"),
+    ("__shared__ float tile[32]", "plain __shared__"),  # the checked declarations are csrc/common/cuda_block.cuh's
+    ("__syncthreads(1)", "no matching|invalid conversion"),
 ])
 def test_what_cuda_rejects_or_the_simulation_cannot_run_does_not_compile(body, why):
     ok, err = _compiles(body)

@@ -1,19 +1,25 @@
 // The CUDA simulation's runtime shim: what a .cu file of csrc/ needs from the CUDA toolkit to
-// compile as host C++ and run on the CPU. Every (block, thread) of a launch runs its kernel
-// body to completion, one after another in a seeded order (or on two host threads), with the
+// compile as host C++ and run on the CPU. A block's threads run as cooperative fibers on one host
+// thread (tests/cuda_sim/block.cpp): each runs until it exits or reaches a barrier or a
+// warp-synchronous call, in a seeded order (or the grid's blocks on two host threads), with the
 // builtins (threadIdx, blockIdx, blockDim, gridDim) set as on a GPU.
 //
-// What it stands for: the CUDA keywords, the builtin index variables, CUDA's atomic
-// overloads with exactly CUDA's signatures (so a call nvcc rejects fails here too), kernel
-// launches with CUDA's launch-configuration limits, and device-side asserts (sticky, as a
-// device-side assert poisons a CUDA context). What it cannot stand for: shared memory,
-// __syncthreads and warp intrinsics (deleted below: a kernel using them does not compile
-// here), real warp interleaving, the GPU memory model, separate host / device memory spaces,
-// speed, cuBLAS numerics and nvcc's FMA contraction.
+// What it stands for: the CUDA keywords, the builtin index variables, CUDA's atomic overloads
+// with exactly CUDA's signatures (so a call nvcc rejects fails here too), kernel launches with
+// CUDA's launch-configuration limits, device-side asserts (sticky, as a device-side assert
+// poisons a CUDA context), __syncthreads() and its _count / _and / _or forms, the warp
+// intrinsics (__shfl*_sync, __ballot_sync, __any_sync, __all_sync, __syncwarp: the lanes of a
+// mask meet, 32-lane lockstep), shared memory declared through csrc/common/cuda_block.cuh (static
+// and dynamic; every access checked for races, bounds and reads of unwritten memory), and WMMA
+// (shim/mma.h). What it cannot stand for: the GPU memory model beyond barriers, separate host /
+// device memory spaces, speed, cuBLAS numerics and nvcc's FMA contraction.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
+#include <string>
+#include <type_traits>
 #include <functional>
 #include <tuple>
 #include <utility>
@@ -24,7 +30,9 @@
 #define __host__
 #define __forceinline__ inline __attribute__((always_inline))
 #define __launch_bounds__(...)
-#define __shared__ static_assert(false, "the CUDA simulation has no shared memory (tests/cuda_sim/shim/cuda_sim.h)");
+// Shared memory goes through SGN_SHARED_ARRAY / SGN_DYNAMIC_SHARED (csrc/common/cuda_block.cuh),
+// whose accesses the simulation checks; a plain __shared__ would escape the check.
+#define __shared__ static_assert(false, "plain __shared__: declare shared memory with SGN_SHARED_ARRAY / SGN_DYNAMIC_SHARED (csrc/common/cuda_block.cuh), whose accesses the CUDA simulation checks");
 
 struct uint3 {
   unsigned int x, y, z;
@@ -46,17 +54,169 @@ extern thread_local uint3 blockIdx;
 extern thread_local dim3 blockDim;
 extern thread_local dim3 gridDim;
 
-// Block-level and warp-level primitives cannot run in a simulation that runs each thread to
-// completion: using one is a compile error here, not a wrong result.
-void __syncthreads() = delete;
-void __syncwarp(unsigned int mask = 0xffffffffu) = delete;
+// ---------------------------------------------------------------- barriers and warps (block.cpp)
+namespace sgn_sim {
+
+// A barrier of the block: every thread of the block must reach the same one (a thread that exits
+// first, or threads at two different __syncthreads(), end the launch with the reason). Returns
+// the number of threads whose predicate was non-zero.
+int block_barrier(const char* what, int predicate, const char* file, int line);
+
+// One lane's part in a warp-synchronous call. The lanes named in mask meet (each must name the
+// same mask and call, and every lane of the mask must get there: one that exits first, or waits
+// at a barrier instead, ends the launch); the last to arrive runs complete() once for all of
+// them, then they go on. `key` / `key2` are arguments every lane must pass equally.
+struct WarpCall {
+  const char* what = "";
+  unsigned int mask = 0;
+  void (*complete)(WarpCall** lanes, unsigned int mask) = nullptr;
+  const void* key = nullptr;
+  long long key2 = 0;
+  int arg = 0, width = 32;
+  unsigned char value[16] = {};
+  unsigned char result[16] = {};
+  void* data = nullptr;  // the call's own operand (a WMMA fragment)
+  const char* file = "";
+  int line = 0;
+};
+void warp_call(WarpCall& call);
+// The calling simulated thread's index in its block (x fastest), for the warp collectives.
+unsigned int linear_thread();
+[[noreturn]] void fail(const std::string& why);
+
 template <typename T>
-T __shfl_sync(unsigned int, T, int, int = 32) = delete;
+T shuffle(const char* what, int kind, unsigned int mask, T var, int arg, int width, const char* file, int line);
+
+}  // namespace sgn_sim
+
+inline void __syncthreads(const char* file = __builtin_FILE(), int line = __builtin_LINE()) {
+  ::sgn_sim::block_barrier("__syncthreads()", 0, file, line);
+}
+inline int __syncthreads_count(int p, const char* file = __builtin_FILE(), int line = __builtin_LINE()) {
+  return ::sgn_sim::block_barrier("__syncthreads_count()", p, file, line);
+}
+inline int __syncthreads_and(int p, const char* file = __builtin_FILE(), int line = __builtin_LINE()) {
+  return ::sgn_sim::block_barrier("__syncthreads_and()", p, file, line) == (int)(blockDim.x * blockDim.y * blockDim.z);
+}
+inline int __syncthreads_or(int p, const char* file = __builtin_FILE(), int line = __builtin_LINE()) {
+  return ::sgn_sim::block_barrier("__syncthreads_or()", p, file, line) > 0;
+}
+void __syncwarp(unsigned int mask = 0xffffffffu, const char* file = __builtin_FILE(), int line = __builtin_LINE());
+unsigned int __ballot_sync(unsigned int mask, int predicate, const char* file = __builtin_FILE(),
+                           int line = __builtin_LINE());
+int __any_sync(unsigned int mask, int predicate, const char* file = __builtin_FILE(), int line = __builtin_LINE());
+int __all_sync(unsigned int mask, int predicate, const char* file = __builtin_FILE(), int line = __builtin_LINE());
+// kind: 0 __shfl_sync (arg = source lane), 1 up (delta), 2 down (delta), 3 xor (lane mask)
 template <typename T>
-T __shfl_down_sync(unsigned int, T, unsigned int, int = 32) = delete;
+T __shfl_sync(unsigned int mask, T var, int src, int width = 32, const char* f = __builtin_FILE(), int l = __builtin_LINE()) {
+  return ::sgn_sim::shuffle("__shfl_sync", 0, mask, var, src, width, f, l);
+}
 template <typename T>
-T __shfl_xor_sync(unsigned int, T, int, int = 32) = delete;
-unsigned int __ballot_sync(unsigned int, int) = delete;
+T __shfl_up_sync(unsigned int mask, T var, unsigned int d, int width = 32, const char* f = __builtin_FILE(),
+                 int l = __builtin_LINE()) {
+  return ::sgn_sim::shuffle("__shfl_up_sync", 1, mask, var, (int)d, width, f, l);
+}
+template <typename T>
+T __shfl_down_sync(unsigned int mask, T var, unsigned int d, int width = 32, const char* f = __builtin_FILE(),
+                   int l = __builtin_LINE()) {
+  return ::sgn_sim::shuffle("__shfl_down_sync", 2, mask, var, (int)d, width, f, l);
+}
+template <typename T>
+T __shfl_xor_sync(unsigned int mask, T var, int lane_mask, int width = 32, const char* f = __builtin_FILE(),
+                  int l = __builtin_LINE()) {
+  return ::sgn_sim::shuffle("__shfl_xor_sync", 3, mask, var, lane_mask, width, f, l);
+}
+inline int __popc(unsigned int v) { return __builtin_popcount(v); }
+inline int __popcll(unsigned long long v) { return __builtin_popcountll(v); }
+inline int __ffs(int v) { return __builtin_ffs(v); }
+inline int __ffsll(long long v) { return __builtin_ffsll(v); }
+inline int __clz(int v) { return v == 0 ? 32 : __builtin_clz((unsigned int)v); }
+inline int __clzll(long long v) { return v == 0 ? 64 : __builtin_clzll((unsigned long long)v); }
+
+namespace sgn_sim {
+
+void shuffle_complete(WarpCall** lanes, unsigned int mask);
+
+template <typename T>
+T shuffle(const char* what, int kind, unsigned int mask, T var, int arg, int width, const char* file, int line) {
+  static_assert(sizeof(T) <= 16 && std::is_trivially_copyable_v<T>, "a shuffled value is at most 16 bytes");
+  WarpCall c;
+  c.what = what, c.mask = mask, c.complete = &shuffle_complete, c.arg = arg, c.width = width;
+  c.key2 = (long long)kind * 64 + (long long)sizeof(T);
+  c.file = file, c.line = line;
+  std::memcpy(c.value, &var, sizeof(T));
+  warp_call(c);
+  T out;
+  std::memcpy(&out, c.result, sizeof(T));
+  return out;
+}
+
+// ---------------------------------------------------------------- shared memory
+// One shared-memory allocation of a block (a static array, or the launch's dynamic shared
+// memory): its bytes and a shadow of 2-byte granules that records, per granule, the last writer
+// and reader and the barrier count at that time, so that every access can be checked.
+struct SharedAlloc;
+// Checks an access of `size` bytes at `byte` by simulated thread `tid` (-1: the calling one) and
+// returns its address; a race, an access out of bounds or misaligned, or a read of bytes no
+// thread of the block wrote ends the launch naming the array, the element and the threads.
+unsigned char* shared_access(SharedAlloc* a, long long byte, int size, bool write, int tid = -1);
+// The block's allocation of the array declared at `key` (allocated by the first thread to get there).
+SharedAlloc* static_shared(const void* key, long long bytes, const char* name);
+SharedAlloc* dynamic_shared(const char* name);
+unsigned char* shared_base(SharedAlloc* a);
+
+template <typename T>
+class SharedRef {
+ public:
+  SharedRef(SharedAlloc* a, long long byte) : a_(a), byte_(byte) {}
+  operator std::remove_const_t<T>() const {
+    std::remove_const_t<T> v;
+    std::memcpy(&v, shared_access(a_, byte_, (int)sizeof(T), false), sizeof(T));
+    return v;
+  }
+  const SharedRef& operator=(const std::remove_const_t<T>& v) const {
+    static_assert(!std::is_const_v<T>, "a write through a pointer to const shared memory");
+    std::memcpy(shared_access(a_, byte_, (int)sizeof(T), true), &v, sizeof(T));
+    return *this;
+  }
+  const SharedRef& operator=(const SharedRef& o) const { return *this = static_cast<std::remove_const_t<T>>(o); }
+  template <typename U>
+  const SharedRef& operator+=(const U& v) const { return *this = static_cast<std::remove_const_t<T>>(static_cast<std::remove_const_t<T>>(*this) + v); }
+  template <typename U>
+  const SharedRef& operator-=(const U& v) const { return *this = static_cast<std::remove_const_t<T>>(static_cast<std::remove_const_t<T>>(*this) - v); }
+  template <typename U>
+  const SharedRef& operator|=(const U& v) const { return *this = static_cast<std::remove_const_t<T>>(static_cast<std::remove_const_t<T>>(*this) | v); }
+
+ private:
+  SharedAlloc* a_;
+  long long byte_;
+};
+
+// A pointer into shared memory: what `T*` is on the GPU, with every access checked.
+template <typename T>
+class SharedPtr {
+ public:
+  SharedPtr() = default;
+  SharedPtr(SharedAlloc* a, long long byte) : a_(a), byte_(byte) {}
+  operator SharedPtr<const T>() const { return SharedPtr<const T>(a_, byte_); }
+  SharedRef<T> operator[](long long i) const {
+    static_assert(sizeof(T) >= 2, "shared memory is tracked in 2-byte granules");
+    return SharedRef<T>(a_, byte_ + i * (long long)sizeof(T));
+  }
+  SharedRef<T> operator*() const { return (*this)[0]; }
+  SharedPtr operator+(long long i) const { return SharedPtr(a_, byte_ + i * (long long)sizeof(T)); }
+  SharedPtr operator-(long long i) const { return SharedPtr(a_, byte_ - i * (long long)sizeof(T)); }
+  SharedPtr& operator+=(long long i) { byte_ += i * (long long)sizeof(T); return *this; }
+  SharedAlloc* alloc() const { return a_; }
+  long long byte() const { return byte_; }
+  const void* address() const { return shared_base(a_) + byte_; }
+
+ private:
+  SharedAlloc* a_ = nullptr;
+  long long byte_ = 0;
+};
+
+}  // namespace sgn_sim
 
 // ---------------------------------------------------------------- atomics (CUDA's overloads)
 int atomicAdd(int* address, int val);
