@@ -1,10 +1,11 @@
-// Hard voxelisation on the CPU. The voxel numbering (by first point) is a sequential pass over the
-// points' keys through a hash table; the keys before it and the copies and means after it run in
-// parallel, each element written by one thread, so the result is the same for any thread count.
+// Hard voxelisation on the CPU: one sequential pass numbers the voxels by first point and fills
+// them (the order is the definition); the coordinates and means after it run in parallel, each
+// voxel written by one thread, so the result is the same for any thread count.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <vector>
 
 #include "common/hash_probe.h"
@@ -14,7 +15,7 @@ namespace sgn {
 
 namespace {
 
-// The probing of hash_probe.h without atomics: the numbering pass is one thread.
+// The probing of hash_probe.h without atomics: the pass is one thread.
 struct SerialAtomics {
   static inline int64_t load(int64_t* p) { return *p; }
   static inline int64_t cas(int64_t* p, int64_t expected, int64_t desired) {
@@ -24,64 +25,67 @@ struct SerialAtomics {
   }
 };
 
-constexpr int32_t kCapped = -2;  // a voxel past max_voxels: its points are dropped
-
+// One pass over the points in input order: a point's voxel is found (or made, while fewer than
+// max_voxels exist) in a hash table of the voxels' keys, and the point is copied into its slot.
+// The table holds at most max_voxels keys (a key found after the cap is a dropped voxel), so it
+// stays small; consecutive points of a scan often share a voxel, which skips the table.
 template <typename T, typename V>
 VoxelizeResult voxelize_impl(const at::Tensor& points, const VoxelGrid& g, int64_t max_voxels, int64_t P,
                              bool empty_mean, at::ScalarType vdtype) {
   const int64_t n = points.size(0), c = points.size(1);
   const T* pts = points.data_ptr<T>();
-  std::vector<int64_t> keys(n);
-  at::parallel_for(0, n, 1 << 14, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i) keys[i] = g.key(pts + i * c);
-  });
-  // voxel of each point (-1: none) and its place in the voxel, in input order
+  const int64_t bound = std::min(n, max_voxels);  // voxels there can be
   auto point_voxel = at::empty({n}, points.options().dtype(at::kLong));
   int64_t* pv = point_voxel.data_ptr<int64_t>();
-  std::vector<int32_t> place(n);
+  auto voxels = at::empty({bound, P, c}, points.options().dtype(vdtype));
+  V* vox = voxels.data_ptr<V>();
   std::vector<int64_t> voxel_keys;
   std::vector<int32_t> counts;
-  const int64_t cap = table_capacity(n);
+  voxel_keys.reserve(bound);
+  counts.reserve(bound);
+  const int64_t cap = table_capacity(bound);
   std::vector<int64_t> tkeys(cap, kEmptyKey);
   std::vector<int32_t> tvals(cap);
   const uint64_t mask = (uint64_t)(cap - 1);
+  int64_t last_key = -1, last_voxel = -1;
   for (int64_t i = 0; i < n; ++i) {
-    const int64_t k = keys[i];
-    if (k < 0) {
-      pv[i] = -1;
-      continue;
-    }
-    bool existed;
-    const int64_t s = probe_insert<SerialAtomics>(tkeys.data(), mask, k, &existed);
-    if (!existed) {
+    const T* p = pts + i * c;
+    const int64_t k = g.key(p);
+    int64_t v = -1;
+    if (k >= 0 && k == last_key) {
+      v = last_voxel;
+    } else if (k >= 0) {
       if ((int64_t)counts.size() < max_voxels) {
-        tvals[s] = (int32_t)counts.size();
-        voxel_keys.push_back(k);
-        counts.push_back(0);
-      } else {
-        tvals[s] = kCapped;
+        bool existed;
+        const int64_t s = probe_insert<SerialAtomics>(tkeys.data(), mask, k, &existed);
+        if (!existed) {
+          tvals[s] = (int32_t)counts.size();
+          voxel_keys.push_back(k);
+          counts.push_back(0);
+          std::fill_n(vox + (int64_t)tvals[s] * P * c, P * c, (V)0);
+        }
+        v = tvals[s];
+      } else {  // capped: only the voxels there are
+        const int64_t s = probe_find(tkeys.data(), mask, k);
+        v = s < 0 ? -1 : tvals[s];
       }
-    }
-    const int32_t v = tvals[s];
-    if (v == kCapped) {
-      pv[i] = -1;
-      continue;
+      last_key = k;
+      last_voxel = v;
     }
     pv[i] = v;
-    place[i] = counts[v]++;
+    if (v < 0) continue;
+    const int32_t slot = counts[v]++;
+    if (slot < P) {
+      V* dst = vox + (v * P + slot) * c;
+      for (int64_t f = 0; f < c; ++f) dst[f] = (V)p[f];
+    }
   }
   const int64_t m = (int64_t)counts.size();
-  auto voxels = at::zeros({m, P, c}, points.options().dtype(vdtype));
+  voxels = voxels.narrow(0, 0, m);
+  if (2 * m < bound) voxels = voxels.clone();  // give the unused rows back
+  vox = voxels.data_ptr<V>();
   auto coords = at::empty({m, g.dims}, points.options().dtype(at::kInt));
   auto num = at::empty({m}, points.options().dtype(at::kInt));
-  V* vox = voxels.data_ptr<V>();
-  at::parallel_for(0, n, 1 << 13, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i) {
-      if (pv[i] < 0 || place[i] >= P) continue;
-      V* dst = vox + (pv[i] * P + place[i]) * c;
-      for (int64_t k = 0; k < c; ++k) dst[k] = (V)pts[i * c + k];
-    }
-  });
   int32_t* co = coords.data_ptr<int32_t>();
   int32_t* np = num.data_ptr<int32_t>();
   at::parallel_for(0, m, 1 << 12, [&](int64_t a, int64_t b) {

@@ -416,3 +416,40 @@ def test_no_simulated_op_returns_a_tensor_twice_or_an_input(n_sites):
     from tests.sparse.test_op_schemas import check_no_aliasing_returns, op_cases
 
     check_no_aliasing_returns(op_cases(n_sites, GPU()))
+
+
+# ---------------------------------------------------------------- voxelize
+
+VOXEL_CASES = [  # (points, voxel size, range min, grid, point axes, max voxels, max points, empty mean, voxel dtype)
+    ("kitti-like", [0.05, 0.05, 0.1], [-3.0, -40.0, 0.0], [40, 1600, 1408], [2, 1, 0], 3000, 5, False, None),
+    ("capped-mean", [0.5, 0.4, 0.25], [0.0, -1.0, 0.0], [8, 10, 8], [2, 1, 0], 25, 2, True, None),
+    ("float64-to-float32", [0.3, 0.3], [0.0, 0.0], [20, 20], [0, 1], 10000, 3, True, torch.float32),
+    ("4d", [1.0, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0], [3, 4, 6, 6], [3, 2, 1, 0], 400, 3, False, None),
+    ("empty", [0.5, 0.4, 0.25], [0.0, -1.0, 0.0], [8, 10, 8], [2, 1, 0], 25, 2, True, None),
+]
+
+
+@pytest.mark.parametrize("case", VOXEL_CASES, ids=lambda c: c[0])
+def test_voxelize_equals_the_cpus_exactly(case):
+    from tests.compat.voxel_cases import lidar_scan, small_cloud
+
+    name, *args = case
+    if name == "kitti-like":
+        pts = lidar_scan(n_beams=16, n_azimuth=800)
+    elif name == "float64-to-float32":
+        pts = small_cloud(3000, 2, 4, seed=3, dtype=torch.float64)
+    elif name == "4d":
+        pts = small_cloud(800, 4, 5, seed=4, lo=0.0, hi=3.0)
+    else:
+        pts = small_cloud(0 if name == "empty" else 1500, 3, 4, seed=2)
+    want = CPU().voxelize(pts, *args)
+    got = same_in_every_mode(lambda: GPU().voxelize(pts, *args))
+    assert identical(got, want)
+
+
+def test_voxelize_errors_are_the_cpus():
+    pts = torch.rand(10, 4)
+    same_error(lambda: CPU().voxelize(pts.half(), [1.0], [0.0], [2], [0], 5, 2),
+               lambda: GPU().voxelize(pts.half(), [1.0], [0.0], [2], [0], 5, 2))
+    same_error(lambda: CPU().voxelize(pts, [0.0], [0.0], [2], [0], 5, 2),
+               lambda: GPU().voxelize(pts, [0.0], [0.0], [2], [0], 5, 2))

@@ -97,9 +97,9 @@ def voxelize_into(points: torch.Tensor, voxels: torch.Tensor, indices: torch.Ten
     vox, coords, num, point_voxel = res
     m = vox.shape[0]
     with torch.no_grad():
-        if clear_voxels:
-            voxels[: voxels.shape[0] if rows_used < 0 else max(rows_used, m)].zero_()
+        if clear_voxels:  # rows m.. that may hold an earlier call's voxels are zeroed, the rest overwritten
             voxels[:m] = vox
+            voxels[m: voxels.shape[0] if rows_used < 0 else max(rows_used, m)].zero_()
         elif empty_mean:
             voxels[:m] = vox
         else:  # the stored points only: the unused slots keep what they held
