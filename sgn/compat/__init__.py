@@ -3,11 +3,13 @@
 - :mod:`sgn.compat.spconv`: spconv 2.x (``import sgn.compat.spconv as spconv`` in place of
   ``import spconv.pytorch as spconv``);
 - :mod:`sgn.compat.torch_scatter`: torch_scatter 2.1 (``import sgn.compat.torch_scatter as
-  torch_scatter``).
+  torch_scatter``);
+- :mod:`sgn.compat.MinkowskiEngine`: MinkowskiEngine 0.5.4 (``import sgn.compat.MinkowskiEngine as ME``).
 
 For code that cannot be edited, :func:`install` makes ``import spconv`` / ``import torch_scatter``
-(and their submodules) resolve to these in this process, and ``from cumm import tensorview`` to
-:mod:`sgn.compat.cumm` where the real cumm is not installed. It is opt-in: ``import sgn`` never does it.
+/ ``import MinkowskiEngine`` (and their submodules) resolve to these in this process, and ``from cumm
+import tensorview`` to :mod:`sgn.compat.cumm` where the real cumm is not installed. It is opt-in:
+``import sgn`` never does it.
 """
 
 from __future__ import annotations
@@ -35,6 +37,20 @@ _SPCONV = {
 }
 # cumm.tensorview, which spconv's point-to-voxel callers use: ours only where the real cumm is absent
 _CUMM = {"cumm": "sgn.compat.cumm", "cumm.tensorview": "sgn.compat.cumm.tensorview"}
+# MinkowskiEngine's package, its subpackages and its Minkowski* modules (``import MinkowskiEngine.X``)
+_ME = "sgn.compat.MinkowskiEngine"
+_MINKOWSKI = {"MinkowskiEngine": _ME, **{f"MinkowskiEngine.{name}": f"{_ME}.{ours}" for name, ours in (
+    ("modules", "modules"), ("modules.resnet_block", "modules.resnet_block"), ("utils", "utils"),
+    ("utils.quantization", "utils.quantization"), ("utils.collation", "utils.collation"), ("utils.init", "utils.init"),
+    ("utils.gradcheck", "utils.gradcheck"), ("MinkowskiSparseTensor", "sparse_tensor"),
+    ("MinkowskiTensorField", "tensor_field"), ("MinkowskiTensor", "tensor"),
+    ("MinkowskiCoordinateManager", "coordinate_manager"), ("MinkowskiKernelGenerator", "kernel_generator"),
+    ("MinkowskiConvolution", "convolution"), ("MinkowskiChannelwiseConvolution", "channelwise_convolution"),
+    ("MinkowskiPooling", "pooling"), ("MinkowskiNormalization", "normalization"),
+    ("MinkowskiNonlinearity", "nonlinearity"), ("MinkowskiBroadcast", "broadcast"), ("MinkowskiPruning", "pruning"),
+    ("MinkowskiUnion", "union"), ("MinkowskiInterpolation", "interpolation"), ("MinkowskiOps", "ops"),
+    ("MinkowskiFunctional", "functional"), ("MinkowskiNetwork", "network"), ("MinkowskiCommon", "common"),
+    ("sparse_matrix_functions", "spmm"))}}
 _TORCH_SCATTER = {name: "sgn.compat.torch_scatter" for name in (
     "torch_scatter", "torch_scatter.scatter", "torch_scatter.segment_csr", "torch_scatter.segment_coo",
     "torch_scatter.composite", "torch_scatter.utils")}
@@ -50,15 +66,18 @@ def _check_free(names: dict[str, str], package: str) -> None:
                 f"{package}, or use the real one")
 
 
-def install(spconv: bool = True, torch_scatter: bool = True) -> None:
-    """Make ``import spconv`` / ``import torch_scatter`` (and their submodules) give sgn's compat
-    modules in this process. Refuses when the real package is already imported; calling it again
-    is harmless."""
-    wanted = {**(_SPCONV if spconv else {}), **(_TORCH_SCATTER if torch_scatter else {})}
+def install(spconv: bool = True, torch_scatter: bool = True, minkowski_engine: bool = True) -> None:
+    """Make ``import spconv`` / ``import torch_scatter`` / ``import MinkowskiEngine`` (and their
+    submodules) give sgn's compat modules in this process. Refuses when the real package is already
+    imported; calling it again is harmless."""
+    wanted = {**(_SPCONV if spconv else {}), **(_TORCH_SCATTER if torch_scatter else {}),
+              **(_MINKOWSKI if minkowski_engine else {})}
     if spconv:
         _check_free(_SPCONV, "spconv")
     if torch_scatter:
         _check_free(_TORCH_SCATTER, "torch_scatter")
+    if minkowski_engine:
+        _check_free(_MINKOWSKI, "MinkowskiEngine")
     if spconv and _cumm_absent():
         wanted.update(_CUMM)
     for name, ours in wanted.items():
@@ -75,7 +94,7 @@ def _cumm_absent() -> bool:
 
 def uninstall() -> None:
     """Undo :func:`install` (for tests): the names no longer resolve to sgn's modules."""
-    for name, ours in {**_SPCONV, **_CUMM, **_TORCH_SCATTER}.items():
+    for name, ours in {**_SPCONV, **_CUMM, **_TORCH_SCATTER, **_MINKOWSKI}.items():
         mod = sys.modules.get(name)
         if mod is not None and getattr(mod, "__name__", None) == ours:
             del sys.modules[name]
