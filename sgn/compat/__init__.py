@@ -40,7 +40,8 @@ _CUMM = {"cumm": "sgn.compat.cumm", "cumm.tensorview": "sgn.compat.cumm.tensorvi
 # MinkowskiEngine's package, its subpackages and its Minkowski* modules (``import MinkowskiEngine.X``)
 _ME = "sgn.compat.MinkowskiEngine"
 _MINKOWSKI = {"MinkowskiEngine": _ME, **{f"MinkowskiEngine.{name}": f"{_ME}.{ours}" for name, ours in (
-    ("modules", "modules"), ("modules.resnet_block", "modules.resnet_block"), ("utils", "utils"),
+    ("modules", "modules"), ("modules.resnet_block", "modules.resnet_block"),
+    ("modules.senet_block", "modules.senet_block"), ("utils", "utils"),
     ("utils.quantization", "utils.quantization"), ("utils.collation", "utils.collation"), ("utils.init", "utils.init"),
     ("utils.gradcheck", "utils.gradcheck"), ("MinkowskiSparseTensor", "sparse_tensor"),
     ("MinkowskiTensorField", "tensor_field"), ("MinkowskiTensor", "tensor"),

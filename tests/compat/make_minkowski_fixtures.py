@@ -192,27 +192,44 @@ def field_points(coords: torch.Tensor, channels: int, seed: int):
 
 
 def case_tensor_field(ME, inp):
-    """TensorField quantization modes, sparse(), slice() at stride 1 and 2, cat_slice."""
+    """TensorField quantization modes, sparse(), slice() and cat_slice() at stride 1."""
     pts, feats = field_points(inp["coordinates"], inp["features"].shape[1], 4)
     Q = ME.SparseTensorQuantizationMode
     outs = [ME.TensorField(feats, coordinates=pts, quantization_mode=getattr(Q, m)).sparse()
-            for m in ("UNWEIGHTED_AVERAGE", "UNWEIGHTED_SUM", "RANDOM_SUBSAMPLE", "MAX_POOL")]
+            for m in ("UNWEIGHTED_AVERAGE", "UNWEIGHTED_SUM", "RANDOM_SUBSAMPLE")]
     tf = ME.TensorField(feats, coordinates=pts)
     s = tf.sparse()
-    pooled = ME.MinkowskiMaxPooling(kernel_size=2, stride=2, dimension=inp["D"])(s)
-    outs += [s.slice(tf).F, pooled.slice(tf).F, pooled.cat_slice(tf).F]
+    outs += [s.slice(tf).F, s.cat_slice(tf).F]
     return outs, [], feats
 
 
-def case_sparse_quantize(ME, inp):
+def case_tensor_field_me_cpu_defects(ME, inp):
+    """Where ME's CPU build is wrong (the tests check these against brute force and say how ME
+    differs): MAX_POOL quantization starts its max from 0, a strided tensor sliced at a field takes
+    other voxels' features, and sparse_quantize marks the wrong voxels with ignore_label."""
+    pts, feats = field_points(inp["coordinates"], inp["features"].shape[1], 4)
+    mx = ME.TensorField(feats, coordinates=pts, quantization_mode=ME.SparseTensorQuantizationMode.MAX_POOL).sparse()
+    tf = ME.TensorField(feats, coordinates=pts)
+    pooled = ME.MinkowskiMaxPooling(kernel_size=2, stride=2, dimension=inp["D"])(tf.sparse())
+    qpts, qlabels = quantize_points(inp)
+    _, labels = ME.utils.sparse_quantize(qpts, labels=qlabels, quantization_size=1.5, ignore_label=-100)
+    return [mx, pooled, pooled.slice(tf).F, pooled.cat_slice(tf).F, labels.double()], [], feats
+
+
+def quantize_points(inp) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points (two near each voxel) and labels (0, 1, 2 in turn) for ``sparse_quantize``."""
     c = inp["coordinates"].double()[:, 1:]
     g = torch.Generator().manual_seed(6)
     pts = torch.cat([c, c + 0.5], 0) + torch.rand(2 * c.shape[0], c.shape[1], generator=g, dtype=torch.float64)
-    labels = (torch.arange(pts.shape[0]) % 3).int()
-    q, f, lab, idx, inv = ME.utils.sparse_quantize(pts, pts.clone(), labels, quantization_size=1.5,
-                                                   return_index=True, return_inverse=True)
+    return pts, (torch.arange(pts.shape[0]) % 3).int()
+
+
+def case_sparse_quantize(ME, inp):
+    pts, labels = quantize_points(inp)
+    q, f, _, idx, inv = ME.utils.sparse_quantize(pts, pts.clone(), labels, quantization_size=1.5,
+                                                 return_index=True, return_inverse=True)
     qc, qi = ME.utils.sparse_quantize(pts.numpy(), quantization_size=0.7, return_index=True)
-    return [t.double() for t in (q, f, lab, idx, inv, torch.as_tensor(qc), torch.as_tensor(qi))], []
+    return [t.double() for t in (q, f, idx, inv, torch.as_tensor(qc), torch.as_tensor(qi))], []
 
 
 def case_dense(ME, inp):
@@ -267,6 +284,7 @@ LAYER_CASES = {
     "broadcast": (3, (6, 6, 5), 2, 3, 0.3, 1, case_broadcast),
     "interpolation": (3, (6, 6, 5), 2, 3, 0.4, 1, case_interpolation),
     "tensor_field": (3, (6, 6, 5), 2, 3, 0.3, 1, case_tensor_field),
+    "tensor_field_me_cpu_defects": (3, (6, 6, 5), 2, 3, 0.3, 1, case_tensor_field_me_cpu_defects),
     "sparse_quantize": (3, (6, 6, 5), 1, 1, 0.3, 1, case_sparse_quantize),
     "dense": (3, (6, 6, 5), 2, 3, 0.3, 1, case_dense),
     "conv1d_chain": (1, (16,), 2, 3, 0.4, 1, chain(conv(3, 4, 3), conv(4, 2, 3, s=2), convtr(2, 3, 3, s=2))),
@@ -278,6 +296,8 @@ LAYER_CASES = {
                                                              convtr(8, 4, 2, s=2))),
 }
 FLOAT32 = {"float32_conv_chain"}
+# cases whose outputs ME's CPU build gets wrong (tests/compat/test_minkowski.py checks them by brute force)
+ME_CPU_WRONG = {"tensor_field_me_cpu_defects"}
 OFFSET = {"conv_k3_s2_negative": -3}  # coordinates shifted below 0
 
 
@@ -340,12 +360,16 @@ def scene(seed: int, n: int = 160, size: float = 14.0) -> list[torch.Tensor]:
 
 def net_input(name: str) -> dict:
     clouds = scene(11 if "Completion" not in name else 12, n=120 if "Completion" in name else 160)
+    if "ResNet" in name or "ResField" in name:
+        # the ResNets reach tensor stride 96: a scene wide enough for more than one voxel per item
+        # there (ME's global pooling asserts when every item is down to one)
+        clouds = [c * 16 for c in clouds]
     dtype = torch.float32 if name.endswith("float32") else torch.float64
     pts = torch.cat([torch.cat([torch.full((len(c), 1), float(b), dtype=torch.float64), c], 1)
                      for b, c in enumerate(clouds)])
     coords = torch.floor(pts).int()
     g = torch.Generator().manual_seed(5)
-    return {"points": pts, "coordinates": coords, "features": (pts[:, 1:] / 14.0).to(dtype),
+    return {"points": pts, "coordinates": coords, "features": (pts[:, 1:] / pts[:, 1:].max()).to(dtype),
             "noise": torch.randn(len(pts), 3, generator=g, dtype=torch.float64).to(dtype)}
 
 
@@ -481,6 +505,40 @@ def record_net(outs, net, leaf) -> dict:
             "grad_params": {n: p.grad.detach().clone() for n, p in net.named_parameters() if p.grad is not None}}
 
 
+def compact(net_case: dict) -> dict:
+    """A network case as stored: its float64 parameters exactly in float32 where they are float32
+    values (ME initialises in float32; ``load_state_dict`` casts back exactly), its parameter
+    gradients in float32 (the tests compare them to float32 precision)."""
+    def exact(t):
+        return t.float() if t.dtype == torch.float64 and torch.equal(t.float().double(), t) else t
+
+    state = {k: exact(v) for k, v in net_case["state_dict"].items()}
+    result = dict(net_case["result"], grad_params={k: v.float() for k, v in net_case["result"]["grad_params"].items()})
+    return {"state_dict": state, "result": result}
+
+
+def fix_strided_slicing(ME) -> None:
+    """Corrects the one defect of ME's CPU build that ME's ModelNet40 example runs into, so that its
+    outputs are what ME computes otherwise: ``TensorField.inverse_mapping`` of a strided map indexes
+    the output rows of ME's stride map by the input row, but the CPU stride map lists its pairs in
+    hash-table order; here the pairs are put in input-row order first (ME's own maps, in order)."""
+    original = ME.TensorField.inverse_mapping
+
+    def inverse_mapping(self, key):
+        if key not in self._inverse_mapping and not self._manager.exists_field_to_sparse(
+                self.coordinate_field_map_key, key):
+            keys = self.coordinate_manager.field_to_sparse_keys(self.coordinate_field_map_key)
+            one = [k for k in keys if math.prod(k.get_tensor_stride()) == 1][-1]
+            _, field_map = self._manager.get_field_to_sparse_map(self.coordinate_field_map_key, one)
+            ins, outs = self.coordinate_manager.stride_map(one, key)
+            ordered = torch.empty_like(outs)
+            ordered[ins.long()] = outs
+            self._inverse_mapping[key] = ordered[field_map.long()]
+        return original(self, key)
+
+    ME.TensorField.inverse_mapping = inverse_mapping
+
+
 def main() -> None:
     import MinkowskiEngine as ME
 
@@ -490,9 +548,10 @@ def main() -> None:
         inp = layer_input(name, seed=i)
         out["layers"][name] = {"input": inp, "result": run_case(ME, LAYER_CASES[name][-1], inp)}
         print(name, [o.get("F", o.get("tensor", torch.zeros(0))).shape for o in out["layers"][name]["result"]["outputs"]])
+    fix_strided_slicing(ME)  # (after the layer cases, which record the defect as it is)
     for name in NET_CASES:
         rec, state = run_net(ME, name)
-        out["nets"][name] = {"state_dict": state, "result": rec}
+        out["nets"][name] = compact({"state_dict": state, "result": rec})
         print(name, [tuple(o["C"].shape) for o in rec["outputs"]])
     OUT.parent.mkdir(parents=True, exist_ok=True)
     torch.save(out, OUT)

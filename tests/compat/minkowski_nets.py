@@ -174,14 +174,14 @@ def build(ME) -> SimpleNamespace:
     class MinkUNet34C(MinkUNet34):
         PLANES = (32, 64, 128, 256, 256, 128, 96, 96)
 
-    tiny = dict(INIT_DIM=8, PLANES=(8, 8, 16, 16, 16, 8, 8, 8))
+    tiny = dict(INIT_DIM=8, PLANES=(8, 8, 8, 8, 8, 8, 8, 8))
     TinyMinkUNet14 = type("TinyMinkUNet14", (MinkUNet14,), dict(tiny))
     TinyMinkUNet18 = type("TinyMinkUNet18", (MinkUNet18,), dict(tiny))
     TinyMinkUNet34 = type("TinyMinkUNet34", (MinkUNet34,), dict(tiny))
     TinyMinkUNet50 = type("TinyMinkUNet50", (MinkUNet50,), dict(INIT_DIM=8, PLANES=(4, 4, 4, 4, 4, 4, 4, 4)))
-    TinyResNet14 = type("TinyResNet14", (ResNet14,), dict(INIT_DIM=8, PLANES=(8, 8, 16, 16)))
+    TinyResNet14 = type("TinyResNet14", (ResNet14,), dict(INIT_DIM=8, PLANES=(8, 8, 8, 8)))
     TinyResFieldNet14 = type("TinyResFieldNet14", (ResFieldNet14,),
-                             dict(INIT_DIM=8, PLANES=(8, 8, 16, 16), FIELD_CHANNELS=(8, 8)))
+                             dict(INIT_DIM=8, PLANES=(8, 8, 8, 8), FIELD_CHANNELS=(8, 8)))
 
     class MinkowskiFCNN(ME.MinkowskiNetwork):
         """ModelNet40 classifier on a TensorField: a point MLP, a sparse tensor, four conv + max-pool

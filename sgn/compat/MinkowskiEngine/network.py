@@ -6,6 +6,8 @@ from abc import ABC, abstractmethod
 
 import torch.nn as nn
 
+from sgn.compat.MinkowskiEngine.errors import unsupported
+
 
 class MinkowskiNetwork(nn.Module, ABC):
     def __init__(self, D: int):
@@ -15,3 +17,7 @@ class MinkowskiNetwork(nn.Module, ABC):
     @abstractmethod
     def forward(self, x):
         pass
+
+    def init(self, x):
+        """ME 0.4's coordinate initialisation (ME 0.5.4's still calls the 0.4 API and fails)."""
+        raise unsupported("MinkowskiNetwork.init (the 0.4 API; coordinates are set up by SparseTensor)")

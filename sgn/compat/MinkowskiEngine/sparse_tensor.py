@@ -175,7 +175,8 @@ class SparseTensor(Tensor):
             extent = (max_coords - min_coords + 1).view(-1).tolist()
             size = torch.Size([int(batch.max()) + 1, *extent, self.F.size(1)])
         idx = torch.cat([batch, coords], 1).long().t()
-        st = (torch.sparse_coo_tensor(idx, self.F) if size is None else torch.sparse_coo_tensor(idx, self.F, size))
+        st = torch.sparse_coo_tensor(idx, self.F, size, check_invariants=False) if size is not None else \
+            torch.sparse_coo_tensor(idx, self.F, check_invariants=False)
         return st, min_coords, torch.IntTensor(self.tensor_stride)
 
     def dense(self, shape: torch.Size = None, min_coordinate=None, contract_stride: bool = True):
