@@ -1,10 +1,14 @@
 // Sparse convolution on the GPU, deterministic by construction: every output element and
 // every weight-gradient element is summed by one thread (or one GEMM) in a fixed order; no
 // float atomics anywhere, and the input gradient is the forward over the transposed map.
-//   fused path (Cin, Cout <= 32, the SVPN's 16 channels): one thread per output element
-//     (conv_rules.h: fused_output); the weight gradient as partials per fixed chunk of
-//     kDeviceGradChunk rows (wgrad_partial), summed in chunk order.
-//   GEMM path (wide channels): im2col_gemm.h on cuBLAS, with a gather kernel.
+// Which path a conv takes: cuda_conv_path (implicit_gemm.h).
+//   implicit GEMM (auto for Cin, Cout >= 8): implicit_gemm_cuda.cu, shared-memory tiles,
+//     register-blocked FMA or tensor cores;
+//   fused path (narrower convs): one thread per output element (conv_rules.h: fused_output);
+//     the weight gradient as partials per fixed chunk of kDeviceGradChunk rows (wgrad_partial),
+//     summed in chunk order;
+//   GEMM path (1x1x1 submanifold convs, and on request): im2col_gemm.h on cuBLAS, with a gather
+//     kernel.
 // Accumulation is in float32 for half / bfloat16 / float (float64 for double).
 #include <ATen/OpMathType.h>
 #include <ATen/Dispatch.h>
@@ -14,6 +18,7 @@
 #include "conv/conv.h"
 #include "conv/conv_rules.h"
 #include "conv/im2col_gemm.h"
+#include "conv/implicit_gemm.h"
 
 namespace sgn {
 
@@ -63,18 +68,30 @@ void gather_cuda(const at::Tensor& x, const at::Tensor& nbr, at::Tensor& col, in
   });
 }
 
+void check_cuda_algo(int64_t algo) {
+  TORCH_CHECK((algo >= 0 && algo <= 4) || algo == kAlgoImplicitGemm,
+              "sgn: conv algo must be 0-4 or 6 (implicit GEMM) on CUDA (5, blocked, is CPU only), got ", algo);
+}
+
+CudaConvPath conv_path(const at::Tensor& x, int64_t cin, int64_t cout, int64_t K, int64_t centre, int64_t algo) {
+  const bool sixteen_bit = x.scalar_type() == at::kHalf || x.scalar_type() == at::kBFloat16;
+  return cuda_conv_path(cin, cout, K, centre, algo, sixteen_bit, sixteen_bit && cuda_tensor_cores());
+}
+
 }  // namespace
 
 at::Tensor conv_forward_cuda(const at::Tensor& x, const at::Tensor& weight, const c10::optional<at::Tensor>& bias,
                              const at::Tensor& nbr, int64_t centre, int64_t algo, bool reverse, bool check_map) {
   check_conv_args(x, weight, bias, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4 on CUDA (5, blocked, is CPU only), got ", algo);
+  check_cuda_algo(algo);
   const c10::cuda::CUDAGuard guard(x.device());
   if (check_map) check_map_entries_on_device(nbr, x.size(0), "features have " + std::to_string(x.size(0)) + " rows");
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
   if (bias.has_value() && bias->defined()) b = bias->contiguous();
-  if (!use_fused(cin, cout, algo))
+  const CudaConvPath path = conv_path(x, cin, cout, K, centre, algo);
+  if (path == CudaConvPath::kImplicit) return implicit_conv_forward(x, weight, b, nbr, reverse);
+  if (path == CudaConvPath::kGemm)
     return im2col_forward(x, weight, b, n_out, centre, reverse, [&](at::Tensor& col, int64_t r0, bool rev) {
       gather_cuda(x, nbr, col, r0, rev);
     });
@@ -90,11 +107,13 @@ at::Tensor conv_forward_cuda(const at::Tensor& x, const at::Tensor& weight, cons
 at::Tensor conv_weight_grad_cuda(const at::Tensor& x, const at::Tensor& grad_out, const at::Tensor& nbr,
                                  int64_t centre, int64_t algo, bool check_map) {
   check_weight_grad_args(x, grad_out, nbr, centre);
-  TORCH_CHECK(algo >= 0 && algo <= 4, "sgn: conv algo must be 0-4 on CUDA (5, blocked, is CPU only), got ", algo);
+  check_cuda_algo(algo);
   const c10::cuda::CUDAGuard guard(x.device());
   if (check_map) check_map_entries_on_device(nbr, x.size(0), "features have " + std::to_string(x.size(0)) + " rows");
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
-  if (!use_fused(cin, cout, algo))
+  const CudaConvPath path = conv_path(x, cin, cout, K, centre, algo);
+  if (path == CudaConvPath::kImplicit) return implicit_conv_weight_grad(x, grad_out, nbr);
+  if (path == CudaConvPath::kGemm)
     return im2col_weight_grad(x, grad_out, K, centre, [&](at::Tensor& col, int64_t r0, bool rev) {
       gather_cuda(x, nbr, col, r0, rev);
     });

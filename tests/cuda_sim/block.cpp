@@ -17,6 +17,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <cerrno>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -42,10 +44,11 @@
 #endif
 
 // ---------------------------------------------------------------- the stack switch (x86-64 System V)
-// sgn_sim_switch(save, load): pushes the callee-saved registers and the SSE / x87 control words
-// on the current stack, stores its stack pointer in *save, loads `load` and pops the other
-// context's. A new fiber's stack is laid out so that the first switch to it "returns" into
-// sgn_sim_fiber_start, which calls rbx(r12).
+// sgn_sim_switch(save, load): pushes the callee-saved registers on the current stack, stores its
+// stack pointer in *save, loads `load` and pops the other context's. (The SSE / x87 control words
+// are left alone: nothing the simulation runs changes the rounding mode, and reloading them was a
+// tenth of a barrier's cost.) A new fiber's stack is laid out so that the first switch to it
+// "returns" into sgn_sim_fiber_start, which calls rbx(r12).
 extern "C" void sgn_sim_switch(void** save, void* load);
 extern "C" void sgn_sim_fiber_start();
 asm(R"(
@@ -60,14 +63,8 @@ sgn_sim_switch:
   pushq %r13
   pushq %r14
   pushq %r15
-  subq $8, %rsp
-  stmxcsr (%rsp)
-  fnstcw 4(%rsp)
   movq %rsp, (%rdi)
   movq %rsi, %rsp
-  ldmxcsr (%rsp)
-  fldcw 4(%rsp)
-  addq $8, %rsp
   popq %r15
   popq %r14
   popq %r13
@@ -93,33 +90,19 @@ namespace sgn_sim {
 
 struct BlockRun;
 
-// A 2-byte granule's history: the last writer, the last reader (or kMany), and the block's
-// barrier count and the warp's __syncwarp count when they accessed it.
-struct Granule {
-  int16_t writer = -1, reader = -1, reader_warp = -1;
-  uint32_t w_block = 0, w_warp = 0, r_block = 0, r_warp = 0;
-};
-constexpr int16_t kMany = -2;  // readers of more than one thread since the last barrier
+SGN_SIM_TLS int current_tid = -1;
 
-struct SharedAlloc {
-  BlockRun* block = nullptr;
-  const void* key = nullptr;
-  std::string name;
-  long long bytes = 0;
-  unsigned char* data = nullptr;
-  std::vector<Granule> shadow;
-  ~SharedAlloc() { std::free(data); }
-};
+constexpr int16_t kMany = -2;  // readers of more than one thread since the last barrier
 
 namespace {
 
 #ifdef SGN_SIM_ASAN
-constexpr size_t kStackBytes = size_t(1) << 20;
+constexpr size_t kStackBytes = size_t(512) << 10;
 #else
-constexpr size_t kStackBytes = size_t(256) << 10;
+constexpr size_t kStackBytes = size_t(128) << 10;
 #endif
 constexpr long long kSharedLimit = 48 * 1024;  // static + dynamic shared memory of a block (CUDA's default)
-constexpr size_t kMaxLive = 4096;  // started, unfinished fibers of a host thread before it starts only open blocks'
+constexpr size_t kMaxLive = 1024;  // started, unfinished fibers of a host thread before it starts only open blocks'
 
 struct Stack {
   char* lo = nullptr;  // usable: [lo, lo + kStackBytes), a guard page below
@@ -139,16 +122,31 @@ class StackPool {
     return s;
   }
   void put(Stack s) { free_.push_back(s); }
+  // the most stacks mapped at once since the last call (the runtime's own tests bound it)
+  static int64_t take_peak() { return (int64_t)peak().exchange(mapped()); }
   ~StackPool() {
-    for (auto& s : free_) munmap(s.lo - page(), kStackBytes + page());
+    for (auto& s : free_) munmap(s.lo - page(), kStackBytes + page()), --mapped();
   }
 
  private:
   static size_t page() { return (size_t)sysconf(_SC_PAGESIZE); }
+  static std::atomic<size_t>& mapped() {
+    static std::atomic<size_t> n{0};
+    return n;
+  }
+  static std::atomic<size_t>& peak() {
+    static std::atomic<size_t> n{0};
+    return n;
+  }
   static Stack make() {
+    const size_t now = ++mapped();
+    for (size_t p = peak(); now > p && !peak().compare_exchange_weak(p, now);) {
+    }
     void* m = mmap(nullptr, kStackBytes + page(), PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE,
                    -1, 0);
-    if (m == MAP_FAILED) throw std::runtime_error("CUDA simulation: cannot map a fiber stack");
+    if (m == MAP_FAILED)
+      throw std::runtime_error(std::string("CUDA simulation: cannot map a fiber stack: ") + std::strerror(errno) +
+                               " (" + std::to_string(mapped()) + " stacks mapped)");
     mprotect(m, page(), PROT_NONE);  // a stack overflow faults instead of writing over another stack
     return Stack{(char*)m + page(), false};
   }
@@ -174,8 +172,24 @@ struct PendingCall {
 
 struct WarpState {
   unsigned int existing = 0, exited = 0;
-  uint32_t epoch = 0;  // whole-warp __syncwarp()s so far
   std::vector<PendingCall> pending;
+};
+
+// A shared-memory allocation and what it owns.
+struct OwnedAlloc {
+  SharedAlloc a;
+  std::string name;
+  std::vector<Granule> shadow;
+  OwnedAlloc(void* block, const uint32_t* block_epoch, const uint32_t* warp_epoch, const void* key,
+             const char* array, long long bytes)
+      : name(array), shadow((size_t)(bytes + 1) / 2) {
+    const size_t rounded = (size_t)std::max<long long>(128, (bytes + 127) / 128 * 128);
+    a.data = static_cast<unsigned char*>(std::aligned_alloc(128, rounded));
+    std::memset(a.data, 0xa5, rounded);  // what a fresh block's shared memory holds: not zeros
+    a.bytes = bytes, a.shadow = shadow.data(), a.block_epoch = block_epoch, a.warp_epoch = warp_epoch;
+    a.block = block, a.key = key, a.name = name.c_str();
+  }
+  ~OwnedAlloc() { std::free(a.data); }
 };
 
 }  // namespace
@@ -196,9 +210,10 @@ struct BlockRun {
   uint32_t epoch = 0;  // barriers passed
   uint32_t first_exited = UINT32_MAX;
   std::vector<WarpState> warps;
-  std::vector<std::unique_ptr<SharedAlloc>> shared;
+  std::vector<uint32_t> warp_epochs;  // whole-warp __syncwarp()s so far, per warp
+  std::vector<std::unique_ptr<OwnedAlloc>> shared;
   long long shared_bytes = 0;
-  std::unique_ptr<SharedAlloc> dynamic;
+  std::unique_ptr<OwnedAlloc> dynamic;
 };
 
 namespace {
@@ -324,7 +339,7 @@ struct Worker {
   std::string deadlock(const BlockRun* br) const;
 };
 
-thread_local Worker* tl_worker = nullptr;
+SGN_SIM_TLS Worker* tl_worker = nullptr;
 
 uint64_t fiber_key(const Fiber* f) { return f->block->index << 10 | f->tid; }
 
@@ -373,17 +388,12 @@ extern "C" void sgn_sim_fiber_main(void* arg) {
 
 void* initial_stack(const Stack& s, Fiber* f) {
   const uintptr_t top = (uintptr_t)(s.lo + kStackBytes) & ~uintptr_t(15);
-  uint64_t* sp = reinterpret_cast<uint64_t*>(top - 80);  // 16-aligned: rsp % 16 == 0 at the call in fiber_start
-  uint32_t mxcsr;
-  uint16_t fpcw;
-  asm volatile("stmxcsr %0" : "=m"(mxcsr));
-  asm volatile("fnstcw %0" : "=m"(fpcw));
-  sp[0] = (uint64_t)mxcsr | (uint64_t)fpcw << 32;
-  sp[1] = sp[2] = sp[3] = 0;                                      // r15 r14 r13
-  sp[4] = (uint64_t)f;                                            // r12: the argument
-  sp[5] = (uint64_t)(void (*)(void*))&sgn_sim_fiber_main;         // rbx: the function
-  sp[6] = 0;                                                      // rbp: the end of the frame chain
-  sp[7] = (uint64_t)(void (*)())&sgn_sim_fiber_start;             // the return address
+  uint64_t* sp = reinterpret_cast<uint64_t*>(top - 72);  // after the 7 pops, rsp % 16 == 0 at the call in fiber_start
+  sp[0] = sp[1] = sp[2] = 0;                                      // r15 r14 r13
+  sp[3] = (uint64_t)f;                                            // r12: the argument
+  sp[4] = (uint64_t)(void (*)(void*))&sgn_sim_fiber_main;         // rbx: the function
+  sp[5] = 0;                                                      // rbp: the end of the frame chain
+  sp[6] = (uint64_t)(void (*)())&sgn_sim_fiber_start;             // the return address
   return sp;
 }
 
@@ -401,6 +411,7 @@ BlockRun* Worker::open_block(uint64_t b) {
   if (cfg.order == Order::kReversed) std::reverse(br->thread_order.begin(), br->thread_order.end());
   br->fibers.assign(threads, nullptr);
   br->warps.resize((threads + 31) / 32);
+  br->warp_epochs.assign(br->warps.size(), 0);
   for (uint32_t wi = 0; wi < br->warps.size(); ++wi) {
     const uint32_t lanes = std::min<uint32_t>(32, threads - 32 * wi);
     br->warps[wi].existing = lanes == 32 ? 0xffffffffu : (1u << lanes) - 1;
@@ -441,6 +452,7 @@ void Worker::resume(Fiber* f) {
   blockDim = block;
   gridDim = grid;
   current = f;
+  current_tid = (int)f->tid;
   f->state = Fiber::kRunning;
 #ifdef SGN_SIM_ASAN
   void* fake = nullptr;
@@ -451,6 +463,7 @@ void Worker::resume(Fiber* f) {
   __sanitizer_finish_switch_fiber(fake, nullptr, nullptr);
 #endif
   current = nullptr;
+  current_tid = -1;
 }
 
 std::string Worker::deadlock(const BlockRun* br) const {
@@ -514,9 +527,12 @@ void Worker::run() {
   while (failure.empty()) {
     Fiber* f = nullptr;
     uint64_t b;
-    if (!ready.empty() && (cfg.order != Order::kShuffled || (rng() & 1))) {
+    // Past kMaxLive live fibers, released threads run first and then the open blocks' unstarted
+    // ones, so that blocks finish before others open (each open block holds its threads' stacks).
+    const bool pressed = live >= kMaxLive;
+    if (!ready.empty() && (pressed || cfg.order != Order::kShuffled || (rng() & 1))) {
       f = ready.pop(rng);
-    } else if (live >= kMaxLive && (f = start_in_open_block()) != nullptr) {
+    } else if (pressed && (f = start_in_open_block()) != nullptr) {
     } else if (seq.next(b)) {
       auto t = tomb.find(b);
       if (t != tomb.end()) {
@@ -561,7 +577,7 @@ void block_until_released(Fiber& f, const char* what, const char* file, int line
 }
 
 bool ordered(const BlockRun* b, int16_t u, uint32_t u_block, uint32_t u_warp, int tid) {
-  return b->epoch > u_block || (u / 32 == tid / 32 && b->warps[tid / 32].epoch > u_warp);
+  return b->epoch > u_block || (u / 32 == tid / 32 && b->warp_epochs[tid / 32] > u_warp);
 }
 
 }  // namespace
@@ -641,7 +657,7 @@ void warp_call(WarpCall& c) {
     const PendingCall done = *p;
     ws.pending.erase(ws.pending.begin() + (p - ws.pending.data()));
     if (c.complete) c.complete(const_cast<WarpCall**>(done.lanes), done.mask);
-    if (c.complete == nullptr && done.mask == ws.existing) ++ws.epoch;  // __syncwarp of the whole warp
+    if (c.complete == nullptr && done.mask == ws.existing) ++b->warp_epochs[wi];  // __syncwarp of the whole warp
     for (unsigned int l = 0; l < 32; ++l)
       if ((done.mask >> l & 1) && l != lane) release(w, b->fibers[wi * 32 + l]);
     release(w, &f);
@@ -706,82 +722,56 @@ unsigned int vote(const char* what, long long kind, unsigned int mask, int predi
 
 SharedAlloc* static_shared(const void* key, long long bytes, const char* name) {
   BlockRun* b = this_fiber().block;
-  for (auto& a : b->shared)
-    if (a->key == key) return a.get();
+  for (auto& o : b->shared)
+    if (o->a.key == key) return &o->a;
   if (b->shared_bytes + bytes + (long long)tl_worker->shared_bytes > kSharedLimit)
     fail("shared memory of block " + block_name(b) + ": " + std::to_string(b->shared_bytes + bytes) + " static + " +
          std::to_string(tl_worker->shared_bytes) + " dynamic bytes, over CUDA's 48 KiB (at " + name + ")");
-  auto a = std::make_unique<SharedAlloc>();
-  a->block = b, a->key = key, a->name = name, a->bytes = bytes;
-  const size_t rounded = (size_t)std::max<long long>(128, (bytes + 127) / 128 * 128);
-  a->data = static_cast<unsigned char*>(std::aligned_alloc(128, rounded));
-  std::memset(a->data, 0xa5, rounded);  // what a fresh block's shared memory holds: not zeros
-  a->shadow.resize((size_t)(bytes + 1) / 2);
+  b->shared.push_back(std::make_unique<OwnedAlloc>(b, &b->epoch, b->warp_epochs.data(), key, name, bytes));
   b->shared_bytes += bytes;
-  b->shared.push_back(std::move(a));
-  return b->shared.back().get();
+  return &b->shared.back()->a;
 }
 
 SharedAlloc* dynamic_shared(const char* name) {
   BlockRun* b = this_fiber().block;
-  if (!b->dynamic) {
-    auto a = std::make_unique<SharedAlloc>();
-    const long long bytes = (long long)tl_worker->shared_bytes;
-    a->block = b, a->name = name, a->bytes = bytes;
-    const size_t rounded = (size_t)std::max<long long>(128, (bytes + 127) / 128 * 128);
-    a->data = static_cast<unsigned char*>(std::aligned_alloc(128, rounded));
-    std::memset(a->data, 0xa5, rounded);
-    a->shadow.resize((size_t)(bytes + 1) / 2);
-    b->dynamic = std::move(a);
-  }
-  return b->dynamic.get();
+  if (!b->dynamic)
+    b->dynamic = std::make_unique<OwnedAlloc>(b, &b->epoch, b->warp_epochs.data(), nullptr, name,
+                                              (long long)tl_worker->shared_bytes);
+  return &b->dynamic->a;
 }
 
-unsigned char* shared_base(SharedAlloc* a) { return a->data; }
-
-unsigned char* shared_access(SharedAlloc* a, long long byte, int size, bool write, int tid) {
-  Fiber& f = this_fiber();
-  if (tid < 0) tid = (int)f.tid;
-  const BlockRun* b = a->block;
-  auto who = [&] { return "thread " + std::to_string(tid) + " of block " + block_name(b); };
-  auto element = [&] { return a->name + "[" + std::to_string(byte / size) + "]"; };
+unsigned char* shared_access_slow(SharedAlloc* a, long long byte, int size, bool write, int tid) {
+  const BlockRun* b = static_cast<const BlockRun*>(a->block);
+  const std::string who = "thread " + std::to_string(tid) + " of block " + block_name(b);
+  const std::string element = std::string(a->name) + "[" + std::to_string(byte / size) + "]";
   if (byte < 0 || byte + size > a->bytes)
-    fail("shared memory out of bounds: " + who() + (write ? " writes " : " reads ") + a->name + " at byte " +
+    fail("shared memory out of bounds: " + who + (write ? " writes " : " reads ") + a->name + " at byte " +
          std::to_string(byte) + " (" + std::to_string(size) + " bytes) of " + std::to_string(a->bytes));
   if ((reinterpret_cast<uintptr_t>(a->data) + (uintptr_t)byte) % (uintptr_t)std::min(size, 16) != 0)
-    fail("misaligned shared memory access: " + who() + " at byte " + std::to_string(byte) + " of " + a->name);
+    fail("misaligned shared memory access: " + who + " at byte " + std::to_string(byte) + " of " + a->name);
   const int warp = tid / 32;
-  const uint32_t wep = b->warps[warp].epoch;
+  const uint32_t wep = b->warp_epochs[warp];
   const char* hint = " with no barrier between (a missing __syncthreads()?)";
   for (long long g = byte / 2; g <= (byte + size - 1) / 2; ++g) {
-    Granule& s = a->shadow[(size_t)g];
+    const Granule& s = a->shadow[g];
     if (write) {
       if (s.writer >= 0 && s.writer != tid && !ordered(b, s.writer, s.w_block, s.w_warp, tid))
-        fail("shared-memory race: " + who() + " writes " + element() + ", which thread " + std::to_string(s.writer) +
+        fail("shared-memory race: " + who + " writes " + element + ", which thread " + std::to_string(s.writer) +
              " wrote" + hint);
-      const bool read_by_other =
-          s.reader == kMany ? !(b->epoch > s.r_block || (s.reader_warp == warp && wep > s.r_warp))
-                            : s.reader >= 0 && s.reader != tid && !ordered(b, s.reader, s.r_block, s.r_warp, tid);
+      const bool read_by_other = !(s.reader == -1 || s.reader == tid || b->epoch > s.r_block ||
+                                   (s.reader_warp == warp && wep > s.r_warp));
       if (read_by_other)
-        fail("shared-memory race: " + who() + " writes " + element() + ", which " +
+        fail("shared-memory race: " + who + " writes " + element + ", which " +
              (s.reader == kMany ? std::string("other threads") : "thread " + std::to_string(s.reader)) + " read" + hint);
-      s.writer = (int16_t)tid, s.w_block = b->epoch, s.w_warp = wep, s.reader = -1;
     } else {
       if (s.writer < 0)
-        fail("read of uninitialized shared memory: " + who() + " reads " + element() + ", which no thread of the block wrote");
+        fail("read of uninitialized shared memory: " + who + " reads " + element + ", which no thread of the block wrote");
       if (s.writer != tid && !ordered(b, s.writer, s.w_block, s.w_warp, tid))
-        fail("shared-memory race: " + who() + " reads " + element() + ", which thread " + std::to_string(s.writer) +
+        fail("shared-memory race: " + who + " reads " + element + ", which thread " + std::to_string(s.writer) +
              " wrote" + hint);
-      if (s.reader == -1 || s.reader == tid || b->epoch > s.r_block) {
-        s.reader = (int16_t)tid, s.reader_warp = (int16_t)warp;
-      } else {
-        if (s.reader_warp != warp) s.reader_warp = -1;
-        s.reader = kMany;
-      }
-      s.r_block = b->epoch, s.r_warp = wep;
     }
   }
-  return a->data + byte;
+  fail("internal: shared_access_slow found nothing wrong");
 }
 
 // ---------------------------------------------------------------- the launch
@@ -828,6 +818,10 @@ std::string execute(const Config& cfg, uint64_t launch_no, dim3 g, dim3 block, s
 }
 
 }  // namespace sgn_sim
+
+TORCH_LIBRARY_FRAGMENT(sgn_sim_rt, m) {
+  m.def("peak_fiber_stacks() -> int", [] { return sgn_sim::StackPool::take_peak(); });
+}
 
 void __syncwarp(unsigned int mask, const char* file, int line) {
   sgn_sim::WarpCall c;

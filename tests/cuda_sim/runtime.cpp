@@ -22,10 +22,10 @@
 #include "op_schemas.h"
 #include "sim_internal.h"
 
-thread_local uint3 threadIdx;
-thread_local uint3 blockIdx;
-thread_local dim3 blockDim;
-thread_local dim3 gridDim;
+SGN_SIM_TLS uint3 threadIdx;
+SGN_SIM_TLS uint3 blockIdx;
+SGN_SIM_TLS dim3 blockDim;
+SGN_SIM_TLS dim3 gridDim;
 
 // ---------------------------------------------------------------- atomics
 // Relaxed, as CUDA's atomics; the value returned is the old one.

@@ -151,9 +151,12 @@ def test_float_to_tf32_rounds_to_nearest_ties_away():
 
 
 def test_many_blocks_of_barrier_kernels_interleave_within_their_stack_budget():
-    """A grid larger than the fibers a host thread keeps alive at once (4096) still completes: new
+    """A grid larger than the fibers a host thread keeps alive at once (1024) still completes: new
     blocks wait while open ones finish."""
     x = torch.randint(-50, 50, (200 * 256,)).float()
-    with sim.running(sim.Mode("shuffled", 3)):
-        out = rt().block_sum(x, 256, 0)
-    assert torch.equal(out, x.view(200, 256).sum(1))
+    rt().peak_fiber_stacks()
+    for seed in (3, 4):
+        with sim.running(sim.Mode("shuffled", seed)):
+            out = rt().block_sum(x, 256, 0)
+        assert torch.equal(out, x.view(200, 256).sum(1))
+        assert rt().peak_fiber_stacks() <= 1024 + 256  # was: most of the grid's 51200 threads at once

@@ -49,10 +49,14 @@ enum cudaError_t { cudaSuccess = 0, cudaErrorInvalidValue = 1, cudaErrorInvalidC
                    cudaErrorAssert = 710, cudaErrorLaunchFailure = 719 };
 
 // The builtins, per host thread (a launch on two host threads runs two CUDA threads at once).
-extern thread_local uint3 threadIdx;
-extern thread_local uint3 blockIdx;
-extern thread_local dim3 blockDim;
-extern thread_local dim3 gridDim;
+// Kernels read them at every index computation: the initial-exec model reads them without the
+// __tls_get_addr call a shared library's thread_locals cost otherwise (these few bytes fit the
+// static TLS a dlopen'ed library may take).
+#define SGN_SIM_TLS thread_local __attribute__((tls_model("initial-exec")))
+extern SGN_SIM_TLS uint3 threadIdx;
+extern SGN_SIM_TLS uint3 blockIdx;
+extern SGN_SIM_TLS dim3 blockDim;
+extern SGN_SIM_TLS dim3 gridDim;
 
 // ---------------------------------------------------------------- barriers and warps (block.cpp)
 namespace sgn_sim {
@@ -154,27 +158,78 @@ T shuffle(const char* what, int kind, unsigned int mask, T var, int arg, int wid
 // ---------------------------------------------------------------- shared memory
 // One shared-memory allocation of a block (a static array, or the launch's dynamic shared
 // memory): its bytes and a shadow of 2-byte granules that records, per granule, the last writer
-// and reader and the barrier count at that time, so that every access can be checked.
-struct SharedAlloc;
+// and reader and the block's barrier count (and the warp's __syncwarp count) then, so that every
+// access can be checked. (block.cpp owns them; the check's fast path is inline here.)
+struct Granule {
+  int16_t writer = -1, reader = -1, reader_warp = -1;  // reader -2: more than one thread
+  uint32_t w_block = 0, w_warp = 0, r_block = 0, r_warp = 0;
+};
+struct SharedAlloc {
+  unsigned char* data = nullptr;
+  long long bytes = 0;
+  Granule* shadow = nullptr;
+  const uint32_t* block_epoch = nullptr;  // barriers the block has passed
+  const uint32_t* warp_epoch = nullptr;   // whole-warp __syncwarp()s, per warp
+  void* block = nullptr;
+  const void* key = nullptr;
+  const char* name = "";
+};
+// The running simulated thread's index in its block (x fastest).
+extern SGN_SIM_TLS int current_tid;
+// The slow path of shared_access: says what is wrong with the access and ends the launch, or
+// (for a read by another thread than the last reader) records it.
+unsigned char* shared_access_slow(SharedAlloc* a, long long byte, int size, bool write, int tid);
+
 // Checks an access of `size` bytes at `byte` by simulated thread `tid` (-1: the calling one) and
 // returns its address; a race, an access out of bounds or misaligned, or a read of bytes no
 // thread of the block wrote ends the launch naming the array, the element and the threads.
-unsigned char* shared_access(SharedAlloc* a, long long byte, int size, bool write, int tid = -1);
+inline __attribute__((always_inline)) unsigned char* shared_access(SharedAlloc* a, long long byte, int size, bool write,
+                                                                int tid = -1) {
+  if (tid < 0) tid = current_tid;
+  const int align = size < 16 ? size : 16;
+  if (byte < 0 || byte + size > a->bytes || (reinterpret_cast<uintptr_t>(a->data + byte) & (uintptr_t)(align - 1)))
+    return shared_access_slow(a, byte, size, write, tid);
+  const uint32_t be = *a->block_epoch;
+  const int warp = tid >> 5;
+  const uint32_t we = a->warp_epoch[warp];
+  for (long long g = byte >> 1, end = (byte + size - 1) >> 1; g <= end; ++g) {
+    Granule& s = a->shadow[g];
+    // the last writer's access is ordered before this one: the same thread, a barrier since, or
+    // a whole-warp __syncwarp() since within the same warp
+    const bool w_ok = s.writer == tid || be > s.w_block || ((s.writer >> 5) == warp && we > s.w_warp);
+    if (write) {
+      const bool r_ok = s.reader == -1 || s.reader == tid || be > s.r_block ||
+                        (s.reader_warp == warp && we > s.r_warp);
+      if ((s.writer >= 0 && !w_ok) || !r_ok) return shared_access_slow(a, byte, size, write, tid);
+      s.writer = (int16_t)tid, s.w_block = be, s.w_warp = we, s.reader = -1;
+    } else {
+      if (s.writer < 0 || !w_ok) return shared_access_slow(a, byte, size, write, tid);
+      if (s.reader == -1 || s.reader == tid || be > s.r_block) {
+        s.reader = (int16_t)tid, s.reader_warp = (int16_t)warp;
+      } else {
+        if (s.reader_warp != warp) s.reader_warp = -1;
+        s.reader = -2;
+      }
+      s.r_block = be, s.r_warp = we;
+    }
+  }
+  return a->data + byte;
+}
 // The block's allocation of the array declared at `key` (allocated by the first thread to get there).
 SharedAlloc* static_shared(const void* key, long long bytes, const char* name);
 SharedAlloc* dynamic_shared(const char* name);
-unsigned char* shared_base(SharedAlloc* a);
+inline unsigned char* shared_base(SharedAlloc* a) { return a->data; }
 
 template <typename T>
 class SharedRef {
  public:
   SharedRef(SharedAlloc* a, long long byte) : a_(a), byte_(byte) {}
-  operator std::remove_const_t<T>() const {
+  __attribute__((always_inline)) operator std::remove_const_t<T>() const {
     std::remove_const_t<T> v;
     std::memcpy(&v, shared_access(a_, byte_, (int)sizeof(T), false), sizeof(T));
     return v;
   }
-  const SharedRef& operator=(const std::remove_const_t<T>& v) const {
+  __attribute__((always_inline)) const SharedRef& operator=(const std::remove_const_t<T>& v) const {
     static_assert(!std::is_const_v<T>, "a write through a pointer to const shared memory");
     std::memcpy(shared_access(a_, byte_, (int)sizeof(T), true), &v, sizeof(T));
     return *this;
