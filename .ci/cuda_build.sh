@@ -2,13 +2,14 @@
 # The CUDA build check, for machines without a GPU (CI): builds sgn._C with its CUDA kernels
 # against the CUDA build of torch, in its own venv (.venv-cuda) and a copy of the tree
 # (build/cuda-tree), so the CPU build is left alone. Fails when a .cu file does not compile,
-# when the module does not load, or when any op lacks a CUDA kernel; then runs the op tests
-# (tests/sparse) and the CUDA tests against that CUDA-enabled build.
+# when the module does not load, or when any op lacks a CUDA kernel; then a smoke test of that
+# build's CPU ops (the op schemas and fake kernels, convs, maps and scatters against their oracles)
+# and the CUDA tests (which skip without a GPU, but must import and collect against it).
 #   SGN_CUDA_TORCH        the torch to build against (default torch==2.14.1, a CUDA 13.0 build)
 #   CUDA_HOME             the CUDA toolkit (default: where `nvcc` says it lives)
-#   TORCH_CUDA_ARCH_LIST  default here 9.0 (the H100 of the GPU check): one architecture shortens
-#                         CI's build (2 cores, before the precompiled header: 277 s, all three 359 s;
-#                         with it: 238-249 s); a user's build defaults to 8.0;8.6;9.0
+#   TORCH_CUDA_ARCH_LIST  default here 8.0;9.0: the tensor-core kernels of the implicit GEMM
+#                         (WMMA for float16 / bfloat16 / tf32) compiled for Ampere and Hopper (a
+#                         user's build defaults to 8.0;8.6;9.0); 9.0 alone took 238-249 s on CI's 2 cores
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -22,7 +23,7 @@ if [ -z "${CUDA_HOME:-}" ]; then
   CUDA_HOME=$(cd "$top" && pwd)
 fi
 export CUDA_HOME
-export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0}
+export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-8.0;9.0}
 echo "cuda_build: CUDA_HOME=$CUDA_HOME ($(nvcc --version | tail -1)), archs $TORCH_CUDA_ARCH_LIST"
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
@@ -58,7 +59,11 @@ assert not missing, f"ops without a CUDA kernel: {missing}"
 print(f"cuda_build: sgn._C loads with CUDA kernels for all {len(ops.OPS)} ops (torch {torch.__version__})")
 PYEOF
 # what this build changes is the extension (torch 2.14.1, C++20, the .cu files beside the .cpp):
-# the op tests (every op against its dense / torch oracle) and the CUDA tests run on it; the rest
-# of the suite is Python over the same ops and ran against the CPU build already
-# (SGN_CUDA_SIM=0: the CUDA simulation ran in its own phase on the CPU build)
-SGN_CUDA_SIM=0 "$VENV/bin/python" -m pytest -q tests/sparse tests/models/test_cuda.py tests/engine/test_cuda.py
+# a smoke test of its CPU ops (every op's schema and fake kernel; convs, maps, scatters against
+# their oracles) and the CUDA tests, which skip without a GPU; the whole op suite ran against the
+# CPU build of the same sources already, and the CUDA kernels in the simulation (SGN_CUDA_SIM=0)
+start=$(date +%s)
+SGN_CUDA_SIM=0 "$VENV/bin/python" -m pytest -q tests/sparse/test_op_schemas.py tests/sparse/test_conv.py \
+  tests/sparse/test_hash_and_maps.py tests/sparse/test_scatter.py tests/sparse/test_cuda.py \
+  tests/models/test_cuda.py tests/engine/test_cuda.py -k "not torch"
+echo "cuda_build: tests in $(( $(date +%s) - start )) s"

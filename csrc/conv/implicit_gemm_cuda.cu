@@ -443,11 +443,71 @@ void launch_forward_mma(const ForwardArgs& a, const int32_t* order) {
   const int64_t n_out = a.nbr.size(0), K = a.nbr.size(1), cin = a.weight.size(1), cout = a.weight.size(2);
   const int64_t tiles = (n_out + kBM - 1) / kBM;
   const dim3 grid(grid_x(tiles), (unsigned int)((cout + BN - 1) / BN));
-  SGN_LAUNCH_CONFIG((implicit_forward_mma_kernel<scalar_t, BN>), grid, dim3(128), forward_mma_smem<scalar_t, BN>(),
-                    a.x.data_ptr<scalar_t>(), a.weight.data_ptr<scalar_t>(),
-                    a.bias.defined() ? a.bias.data_ptr<scalar_t>() : nullptr, a.nbr.data_ptr<int32_t>(), order,
-                    a.out.data_ptr<scalar_t>(), n_out, K, cin, cout, a.reverse, tiles);
+  constexpr int64_t smem = forward_mma_smem<scalar_t, BN>();
+  SGN_LAUNCH_CONFIG((implicit_forward_mma_kernel<scalar_t, BN>), grid, dim3(128), smem, a.x.data_ptr<scalar_t>(),
+                    a.weight.data_ptr<scalar_t>(), a.bias.defined() ? a.bias.data_ptr<scalar_t>() : nullptr,
+                    a.nbr.data_ptr<int32_t>(), order, a.out.data_ptr<scalar_t>(), n_out, K, cin, cout, a.reverse,
+                    tiles);
 }
+
+// The forward on FMA (float32 / float64) or tensor cores (float16 / bfloat16 / tf32), by tile width.
+template <typename scalar_t>
+void forward_fma(const ForwardArgs& a, const int32_t* order) {
+  const int64_t cout = a.weight.size(2);
+  if (cout <= 16)
+    launch_forward_fma<scalar_t, 16>(a, order);
+  else if (cout <= 32)
+    launch_forward_fma<scalar_t, 32>(a, order);
+  else
+    launch_forward_fma<scalar_t, 64>(a, order);
+}
+
+template <typename scalar_t>
+void forward_mma(const ForwardArgs& a, const int32_t* order) {
+  if (a.weight.size(2) <= 32)
+    launch_forward_mma<scalar_t, 32>(a, order);
+  else
+    launch_forward_mma<scalar_t, 64>(a, order);
+}
+
+struct WgradArgs {
+  const at::Tensor &x, &grad_out, &nbr;
+  at::Tensor& partial;
+  int64_t chunk_rows, n_chunks;
+};
+
+template <typename scalar_t>
+void wgrad_fma(const WgradArgs& a) {
+  const int64_t n_out = a.nbr.size(0), K = a.nbr.size(1), cin = a.x.size(1), cout = a.grad_out.size(1);
+  const int64_t tiles_c = (cout + 31) / 32, tiles = (cin + 31) / 32 * tiles_c;
+  SGN_LAUNCH_CONFIG((implicit_wgrad_fma_kernel<scalar_t>), dim3(grid_x(tiles), (unsigned int)K, (unsigned int)a.n_chunks),
+                    dim3(64), 0, a.x.data_ptr<scalar_t>(), a.grad_out.data_ptr<scalar_t>(), a.nbr.data_ptr<int32_t>(),
+                    a.partial.data_ptr<at::opmath_type<scalar_t>>(), n_out, K, cin, cout, a.chunk_rows, tiles_c, tiles);
+}
+
+template <typename scalar_t>
+void wgrad_mma(const WgradArgs& a) {
+  const int64_t n_out = a.nbr.size(0), K = a.nbr.size(1), cin = a.x.size(1), cout = a.grad_out.size(1);
+  const int64_t tiles_c = (cout + 63) / 64, tiles = (cin + 63) / 64 * tiles_c;
+  constexpr int64_t smem = wgrad_mma_smem<scalar_t>();
+  SGN_LAUNCH_CONFIG((implicit_wgrad_mma_kernel<scalar_t>), dim3(grid_x(tiles), (unsigned int)K, (unsigned int)a.n_chunks),
+                    dim3(128), smem, a.x.data_ptr<scalar_t>(), a.grad_out.data_ptr<scalar_t>(), a.nbr.data_ptr<int32_t>(),
+                    a.partial.data_ptr<float>(), n_out, K, cin, cout, a.chunk_rows, tiles_c, tiles);
+}
+
+// (no FMA kernels for 16-bit values, no tensor cores for float64: never dispatched there)
+template <>
+void forward_fma<at::Half>(const ForwardArgs&, const int32_t*) { TORCH_CHECK(false, "sgn: no FMA implicit GEMM for float16"); }
+template <>
+void forward_fma<at::BFloat16>(const ForwardArgs&, const int32_t*) { TORCH_CHECK(false, "sgn: no FMA implicit GEMM for bfloat16"); }
+template <>
+void forward_mma<double>(const ForwardArgs&, const int32_t*) { TORCH_CHECK(false, "sgn: no tensor-core implicit GEMM for float64"); }
+template <>
+void wgrad_fma<at::Half>(const WgradArgs&) { TORCH_CHECK(false, "sgn: no FMA implicit GEMM for float16"); }
+template <>
+void wgrad_fma<at::BFloat16>(const WgradArgs&) { TORCH_CHECK(false, "sgn: no FMA implicit GEMM for bfloat16"); }
+template <>
+void wgrad_mma<double>(const WgradArgs&) { TORCH_CHECK(false, "sgn: no tensor-core implicit GEMM for float64"); }
 
 }  // namespace
 
@@ -469,27 +529,13 @@ at::Tensor implicit_conv_forward(const at::Tensor& x, const at::Tensor& weight, 
   const int32_t* ord = order.defined() ? order.data_ptr<int32_t>() : nullptr;
   const ForwardArgs a{x, weight, bias, nbr, reverse, out};
   const auto st = x.scalar_type();
-  if (st == at::kDouble || (st == at::kFloat && !use_tf32())) {
-    AT_DISPATCH_FLOATING_TYPES(st, "sgn_implicit_forward_fma", [&] {
-      if (cout <= 16)
-        launch_forward_fma<scalar_t, 16>(a, ord);
-      else if (cout <= 32)
-        launch_forward_fma<scalar_t, 32>(a, ord);
-      else
-        launch_forward_fma<scalar_t, 64>(a, ord);
-    });
-  } else {
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, st, "sgn_implicit_forward_mma", [&] {
-      if constexpr (std::is_same_v<scalar_t, double>) {
-        TORCH_CHECK(false, "sgn: no tensor-core path for float64");
-      } else {
-        if (cout <= 32)
-          launch_forward_mma<scalar_t, 32>(a, ord);
-        else
-          launch_forward_mma<scalar_t, 64>(a, ord);
-      }
-    });
-  }
+  const bool fma = st == at::kDouble || (st == at::kFloat && !use_tf32());
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, st, "sgn_implicit_forward", [&] {
+    if (fma)
+      forward_fma<scalar_t>(a, ord);
+    else
+      forward_mma<scalar_t>(a, ord);
+  });
   return out;
 }
 
@@ -505,22 +551,11 @@ at::Tensor implicit_conv_weight_grad(const at::Tensor& x, const at::Tensor& grad
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, st, "sgn_implicit_weight_grad", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     auto partial = at::empty({n_chunks * wsize}, x.options().dtype(c10::CppTypeToScalarType<acc_t>::value));
-    if (fma) {
-      if constexpr (std::is_same_v<scalar_t, float> || std::is_same_v<scalar_t, double>) {
-        const int64_t tiles_c = (cout + 31) / 32, tiles = (cin + 31) / 32 * tiles_c;
-        SGN_LAUNCH_CONFIG((implicit_wgrad_fma_kernel<scalar_t>), dim3(grid_x(tiles), (unsigned int)K, (unsigned int)n_chunks),
-                          dim3(64), 0, x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(), nbr.data_ptr<int32_t>(),
-                          partial.data_ptr<acc_t>(), n_out, K, cin, cout, chunk_rows, tiles_c, tiles);
-      }
-    } else {
-      if constexpr (!std::is_same_v<scalar_t, double>) {
-        const int64_t tiles_c = (cout + 63) / 64, tiles = (cin + 63) / 64 * tiles_c;
-        SGN_LAUNCH_CONFIG((implicit_wgrad_mma_kernel<scalar_t>), dim3(grid_x(tiles), (unsigned int)K, (unsigned int)n_chunks),
-                          dim3(128), wgrad_mma_smem<scalar_t>(), x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(),
-                          nbr.data_ptr<int32_t>(), partial.data_ptr<float>(), n_out, K, cin, cout, chunk_rows, tiles_c,
-                          tiles);
-      }
-    }
+    const WgradArgs a{x, grad_out, nbr, partial, chunk_rows, n_chunks};
+    if (fma)
+      wgrad_fma<scalar_t>(a);
+    else
+      wgrad_mma<scalar_t>(a);
     SGN_LAUNCH((implicit_sum_partials_kernel<scalar_t, acc_t>), wsize, partial.data_ptr<acc_t>(),
                gw.data_ptr<scalar_t>(), n_chunks, wsize);
   });

@@ -17,7 +17,7 @@ from sgn.sparse.modules import (SparseAvgPool1d, SparseAvgPool2d, SparseAvgPool3
                                 SparseGlobalAvgPool, SparseGlobalMaxPool, SparseInverseConv1d, SparseInverseConv2d,
                                 SparseInverseConv3d, SparseMaxPool1d, SparseMaxPool2d, SparseMaxPool3d,
                                 SparseSequential, SubMConv1d, SubMConv2d, SubMConv3d, ToDense)
-from sgn.sparse.ops import backend_info, get_backend, set_backend
+from sgn.sparse.ops import backend_info, get_backend, get_cuda_conv_algo, set_backend, set_cuda_conv_algo
 from sgn.sparse.tensor import SparseTensor
 
 __all__ = [
@@ -28,4 +28,5 @@ __all__ = [
     "SparseSequential", "ToDense", "KernelMap", "KernelMapCache", "MapKey",
     "conv_with_map", "functional",
     "scatter_sum", "scatter_mean", "scatter_max", "unique_coords", "set_backend", "get_backend", "backend_info",
+    "set_cuda_conv_algo", "get_cuda_conv_algo",
 ]

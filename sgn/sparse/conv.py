@@ -59,7 +59,9 @@ class _SparseConvFn(torch.autograd.Function):
         ctx.kmap = kmap
         ctx.has_bias = bias is not None
         ctx.save_for_backward(x, weight)
-        return ops.conv_forward(x, weight, bias, kmap.nbr, kmap.centre, 0, False, not kmap.checked)
+        algo = ops.conv_algo(x.device.type)
+        ctx.algo = algo
+        return ops.conv_forward(x, weight, bias, kmap.nbr, kmap.centre, algo, False, not kmap.checked)
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -71,11 +73,11 @@ class _SparseConvFn(torch.autograd.Function):
             wt = weight.transpose(1, 2).contiguous()
             # the forward checked the map (or sgn.sparse built it): the transpose holds too
             if kmap.symmetric:  # the transposed map is the map itself with offsets mirrored
-                gx = ops.conv_forward(grad_out, wt, None, kmap.nbr, kmap.centre, 0, True, False)
+                gx = ops.conv_forward(grad_out, wt, None, kmap.nbr, kmap.centre, ctx.algo, True, False)
             else:
-                gx = ops.conv_forward(grad_out, wt, None, kmap.transposed(), kmap.centre, 0, False, False)
+                gx = ops.conv_forward(grad_out, wt, None, kmap.transposed(), kmap.centre, ctx.algo, False, False)
         if ctx.needs_input_grad[1]:
-            gw = ops.conv_weight_grad(x, grad_out, kmap.nbr, kmap.centre, 0, False)
+            gw = ops.conv_weight_grad(x, grad_out, kmap.nbr, kmap.centre, ctx.algo, False)
         if ctx.has_bias and ctx.needs_input_grad[2]:
             gb = grad_out.sum(0)
         return gx, gw, gb, None

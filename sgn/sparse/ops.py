@@ -9,6 +9,7 @@ to the torch backend for that op alone.
 from __future__ import annotations
 
 import logging
+import os
 from typing import Callable
 
 import torch
@@ -96,18 +97,60 @@ def missing_kernels(device_type: str) -> list[str]:
     return [name for name in OPS if not has_kernel(name, device_type)]
 
 
+def _half_on_cpu(args) -> bool:
+    return any(isinstance(a, torch.Tensor) and a.dtype == torch.float16 and a.device.type == "cpu" for a in args)
+
+
+def _in_float32(fn: Callable, *args):
+    """``fn`` on float16 tensors, computed in float32 and rounded to float16 once: the CPU kernels
+    take float32, float64 and bfloat16 (CPU autocast to float16 and half models still run)."""
+    out = fn(*(a.float() if isinstance(a, torch.Tensor) and a.dtype == torch.float16 else a for a in args))
+    if isinstance(out, tuple):
+        return tuple(o.half() if o.dtype == torch.float32 else o for o in out)
+    return out.half() if out.dtype == torch.float32 else out
+
+
 def _dispatch(name: str) -> Callable:
     ref = getattr(reference, name)
 
     def op(first: torch.Tensor, *args, **kwargs):
         if _backend == "cpp" and has_kernel(name, first.device.type):
-            return getattr(torch.ops.sgn, name)(first, *args, **kwargs)
+            fn = getattr(torch.ops.sgn, name)
+            if first.device.type == "cpu" and _half_on_cpu((first,) + args) and not kwargs:
+                return _in_float32(fn, first, *args)
+            return fn(first, *args, **kwargs)
         return ref(first, *args, **kwargs)
 
     op.__name__ = name
     op.__doc__ = ref.__doc__
     return op
 
+
+# The CUDA convolution's kernel (csrc/conv/implicit_gemm.h: cuda_conv_path): "auto" picks by
+# shape (the implicit GEMM for convs of 8+ channels); the others force one path for every CUDA
+# conv, the earlier ones kept as oracles. SGN_CUDA_CONV_ALGO sets it for a process.
+CUDA_CONV_ALGOS = {"auto": 0, "gemm": 1, "fused": 2, "implicit": 6}
+_cuda_conv_algo = "auto"
+
+
+def set_cuda_conv_algo(name: str) -> None:
+    """Pick the kernel of every sparse conv on CUDA: "auto", "implicit", "fused" or "gemm"."""
+    global _cuda_conv_algo
+    if name not in CUDA_CONV_ALGOS:
+        raise ValueError(f"CUDA conv algo must be one of {sorted(CUDA_CONV_ALGOS)}, got {name!r}")
+    _cuda_conv_algo = name
+
+
+def get_cuda_conv_algo() -> str:
+    return _cuda_conv_algo
+
+
+def conv_algo(device_type: str) -> int:
+    """The ``algo`` argument of conv_forward / conv_weight_grad for tensors on ``device_type``."""
+    return CUDA_CONV_ALGOS[_cuda_conv_algo] if device_type == "cuda" else 0
+
+
+set_cuda_conv_algo(os.environ.get("SGN_CUDA_CONV_ALGO", "auto"))
 
 OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_forward", "conv_weight_grad",
        "pool_forward", "pool_max_backward", "scatter_sum", "scatter_count", "scatter_max", "unique_coords", "upsample_head",

@@ -100,11 +100,26 @@ def reset_device() -> str:
     return torch.ops.sgn_sim_rt.reset_device()
 
 
+def _without_launch_bounds(text: str) -> str:
+    """text less its __launch_bounds__(...) annotations (their arguments nest parentheses)."""
+    out, i = [], 0
+    while (j := text.find("__launch_bounds__(", i)) >= 0:
+        out.append(text[i:j])
+        depth, k = 0, j + len("__launch_bounds__")
+        while True:
+            depth += {"(": 1, ")": -1}.get(text[k], 0)
+            k += 1
+            if depth == 0:
+                break
+        i = k
+    return "".join(out) + text[i:]
+
+
 def source_kernels() -> set[str]:
     """The names of the __global__ functions in csrc/**/*.cu."""
     names = set()
     for cu in build.cuda_sources():
-        names.update(re.findall(r"__global__\s+void\s+(\w+)\s*\(", cu.read_text()))
+        names.update(re.findall(r"__global__\s+void\s+(\w+)\s*\(", _without_launch_bounds(cu.read_text())))
     return names
 
 
@@ -138,6 +153,12 @@ def exercise_every_kernel(lib=None, dtypes=CUDA_DTYPES) -> None:
     out_coords, snbr = lib.conv_map(coords, [6, 6, 6], 2, [3, 3, 3], [2, 2, 2], [1, 1, 1], [1, 1, 1], [3, 3, 3])
     lib.invert_map(snbr, n)
     lib.conv_map(coords, [6, 6, 6], 2, [2, 2, 2], [2, 2, 2], [0, 0, 0], [1, 1, 1], [12, 12, 12], True)
+    # more rows than an implicit-GEMM tile (64), so that the rows are sorted by offset mask
+    big = torch.unique(torch.randint(0, 9, (400, 4), generator=g, dtype=torch.int32), dim=0)
+    big[:, 0] %= 2
+    big = torch.unique(big, dim=0).contiguous()
+    big_nbr = lib.subm_map(big, [9, 9, 9], 2, [3, 3, 3], [1, 1, 1])
+    implicit = lib is torch.ops.sgn_sim  # (algo 6 is CUDA's)
     for dtype in dtypes:
         for cin, cout in ((4, 5), (40, 3)):  # the fused path and the im2col + GEMM path
             x = torch.randn(n, cin, generator=g).to(dtype)
@@ -146,6 +167,18 @@ def exercise_every_kernel(lib=None, dtypes=CUDA_DTYPES) -> None:
             out = lib.conv_forward(x, w, b, nbr, 13)
             lib.conv_forward(out, w.transpose(1, 2).contiguous(), None, nbr, 13, 0, True)
             lib.conv_weight_grad(x, out, nbr, 13)
+        tf32_too = [False, True] if implicit and dtype == torch.float32 else [False]
+        for tf32 in tf32_too:  # float32 on the FMA kernels, and on tf32 tensor cores when allowed
+            was, torch.backends.cuda.matmul.allow_tf32 = torch.backends.cuda.matmul.allow_tf32, tf32
+            try:
+                for cout in ((16, 32, 64) if implicit else ()):  # every tile width of the implicit GEMM
+                    x = torch.randn(big.shape[0], 16, generator=g).to(dtype)
+                    w = torch.randn(27, 16, cout, generator=g).to(dtype)
+                    lib.conv_forward(x, w, None, big_nbr, 13, 6)
+                    if cout == 16:
+                        lib.conv_weight_grad(x, x, big_nbr, 13, 6)
+            finally:
+                torch.backends.cuda.matmul.allow_tf32 = was
         x = torch.randn(n, 3, generator=g).to(dtype)
         lib.pool_forward(x, snbr, 0)
         pooled, arg = lib.pool_forward(x, snbr, 1)

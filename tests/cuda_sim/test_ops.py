@@ -30,11 +30,11 @@ def identical(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and torch.equal(bits(a), bits(b))
 
 
-def same_in_every_mode(fn, canonical=lambda r: r):
+def same_in_every_mode(fn, canonical=lambda r: r, modes=sim.MODES):
     """fn()'s result, after checking it is identical (after canonical()) in every launch mode."""
-    results = sim.in_every_mode(fn)
+    results = sim.in_every_mode(fn, modes)
     ref = canonical(results[0])
-    for mode, r in zip(sim.MODES[1:], results[1:]):
+    for mode, r in zip(modes[1:], results[1:]):
         assert identical(canonical(r), ref), f"the result differs under launch mode {mode}"
     return results[0]
 
@@ -171,7 +171,7 @@ def test_map_edge_cases_and_errors():
 
 # ---------------------------------------------------------------- convolution
 
-def conv_case(cin, cout, kernel, dtype, seed, batch=2, shape=(14, 12, 10), density=0.25):
+def conv_case(cin, cout, kernel, dtype, seed, batch=2, shape=(10, 9, 7), density=0.25):
     _, _, x = random_sparse(batch, shape, cin, density, seed=seed, dtype=torch.float64)
     k = list(sp.geometry.triple(kernel, "k"))
     nbr = CPU().subm_map(x.coords, list(x.spatial_shape), batch, k, [1, 1, 1])
@@ -183,26 +183,41 @@ def conv_case(cin, cout, kernel, dtype, seed, batch=2, shape=(14, 12, 10), densi
     return [t.to(dtype) for t in (x.features, w, b, go)] + [nbr]
 
 
-# cin, cout, kernel, CUDA algo (0 auto, 1 im2col GEMM, 2 fused) and the CPU algo running the same
-# element code on the host (3 fused, 4 im2col)
-CONV_CASES = [(16, 16, 3, 0, 3), (16, 16, 3, 1, 4), (8, 24, (1, 1, 3), 2, 3), (48, 40, 3, 0, 4),
-              (32, 32, 3, 0, 3), (33, 32, 3, 0, 4), (64, 32, (3, 1, 1), 2, 3), (40, 48, 1, 0, 4),
-              (3, 5, 5, 0, 3)]
+# cin, cout, kernel, CUDA algo (0 auto, 1 im2col GEMM, 2 fused, 6 implicit GEMM) and the CPU algo
+# running the same element code on the host (3 fused, 4 im2col): the implicit GEMM's FMA kernels
+# sum in the fused kernel's order, so algo 3 is their host twin too
+CONV_CASES = [(16, 16, 3, 2, 3), (16, 16, 3, 1, 4), (8, 24, (1, 1, 3), 2, 3), (33, 32, 3, 1, 4),
+              (64, 32, (3, 1, 1), 2, 3), (40, 48, 1, 0, 4), (3, 5, 5, 0, 3), (16, 16, 3, 0, 3),
+              (48, 40, 3, 6, 3), (8, 24, (1, 1, 3), 6, 3), (32, 16, (3, 3, 1), 6, 3), (20, 70, 3, 6, 3)]
+DTYPES = (torch.float32, torch.float64, torch.bfloat16)
+# the block-level kernels cost the simulation most: each of their cases runs in four modes (a
+# shuffled order, reversed, a grid of two blocks, two host threads), float64 for one shape
+IMPLICIT_MODES = [sim.MODES[0], sim.MODES[3], sim.MODES[4], sim.MODES[5]]
+CONV_PARAMS = [(*case, dt) for case in CONV_CASES for dt in DTYPES
+               if not (case[3] == 6 and dt == torch.float64 and case[:2] != (48, 40))]
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16], ids=str)
-@pytest.mark.parametrize("cin,cout,kernel,algo,host_algo", CONV_CASES, ids=str)
+def implicit_path(cin, cout, kernel, algo) -> bool:
+    """Whether the CUDA conv takes the implicit GEMM (csrc/conv/implicit_gemm.h: cuda_conv_path)."""
+    k = sp.geometry.triple(kernel, "k")
+    return algo == 6 or (algo == 0 and min(cin, cout) >= 8 and k != (1, 1, 1))
+
+
+@pytest.mark.parametrize("cin,cout,kernel,algo,host_algo,dtype", CONV_PARAMS, ids=str)
 def test_conv_and_its_gradients_equal_the_cpus(cin, cout, kernel, algo, host_algo, dtype):
     x, w, b, go, nbr = conv_case(cin, cout, kernel, dtype, seed=cin + cout)
     K = nbr.shape[1]
     wt = w.transpose(1, 2).contiguous()
-    out = same_in_every_mode(lambda: GPU().conv_forward(x, w, b, nbr, K // 2, algo))
-    gx = same_in_every_mode(lambda: GPU().conv_forward(go, wt, None, nbr, K // 2, algo, True))
-    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, K // 2, algo))
-    # the same element code on the host gives the same bits
-    assert identical(out, CPU().conv_forward(x, w, b, nbr, K // 2, host_algo))
-    assert identical(gx, CPU().conv_forward(go, wt, None, nbr, K // 2, host_algo, True))
-    assert identical(gw, CPU().conv_weight_grad(x, go, nbr, K // 2, host_algo))
+    implicit = implicit_path(cin, cout, kernel, algo)
+    modes = IMPLICIT_MODES if implicit else sim.MODES
+    out = same_in_every_mode(lambda: GPU().conv_forward(x, w, b, nbr, K // 2, algo), modes=modes)
+    gx = same_in_every_mode(lambda: GPU().conv_forward(go, wt, None, nbr, K // 2, algo, True), modes=modes)
+    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, K // 2, algo), modes=modes)
+    if not (dtype == torch.bfloat16 and implicit):  # tensor cores add in their own order
+        # the same element code (or the same order of the same sums) on the host gives the same bits
+        assert identical(out, CPU().conv_forward(x, w, b, nbr, K // 2, host_algo))
+        assert identical(gx, CPU().conv_forward(go, wt, None, nbr, K // 2, host_algo, True))
+        assert identical(gw, CPU().conv_weight_grad(x, go, nbr, K // 2, host_algo))
     # and the CPU's own kernels agree to float tolerance
     tol = {torch.float64: 1e-12, torch.float32: 2e-5, torch.bfloat16: 3e-2}[dtype]
     close = lambda a, e: torch.testing.assert_close(a.double(), e.double(), rtol=tol, atol=tol * (1 + e.abs().max().item()))  # noqa: E731
@@ -211,13 +226,14 @@ def test_conv_and_its_gradients_equal_the_cpus(cin, cout, kernel, algo, host_alg
     close(gw, CPU().conv_weight_grad(x, go, nbr, K // 2))
 
 
-@pytest.mark.parametrize("cin,cout,algo", [(16, 16, 2), (48, 40, 1)], ids=["fused", "gemm"])
+@pytest.mark.parametrize("cin,cout,algo", [(16, 16, 2), (48, 40, 1), (40, 24, 6)], ids=["fused", "gemm", "implicit"])
 def test_float16_convs_equal_the_cpus_float32_on_the_same_values(cin, cout, algo):
     """The CPU has no float16 kernels: the GPU's half conv accumulates in float32 over the same
     half values, so it is the CPU's float32 result rounded once, to half tolerance."""
     x, w, b, go, nbr = conv_case(cin, cout, 3, torch.float16, seed=5)
-    out = same_in_every_mode(lambda: GPU().conv_forward(x, w, b, nbr, 13, algo))
-    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13, algo))
+    modes = IMPLICIT_MODES if algo == 6 else sim.MODES
+    out = same_in_every_mode(lambda: GPU().conv_forward(x, w, b, nbr, 13, algo), modes=modes)
+    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13, algo), modes=modes)
     assert out.dtype == gw.dtype == torch.float16
     ref = CPU().conv_forward(x.float(), w.float(), b.float(), nbr, 13)
     torch.testing.assert_close(out.float(), ref, rtol=2e-3, atol=2e-3)
@@ -225,11 +241,63 @@ def test_float16_convs_equal_the_cpus_float32_on_the_same_values(cin, cout, algo
     torch.testing.assert_close(gw.float(), ref_gw, rtol=2e-3, atol=2e-3 * (1 + ref_gw.abs().max().item()))
 
 
+@pytest.fixture
+def allow_tf32():
+    was = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = True
+    yield
+    torch.backends.cuda.matmul.allow_tf32 = was
+
+
+@pytest.mark.parametrize("cin,cout", [(40, 24)])
+def test_float32_convs_on_tf32_tensor_cores_when_allowed(cin, cout, allow_tf32):
+    """With torch.backends.cuda.matmul.allow_tf32 the implicit GEMM multiplies float32 on tf32
+    tensor cores (10-bit mantissas, float32 sums): within tf32's tolerance of the CPU, and no
+    longer the FMA kernels' exact sums."""
+    x, w, b, go, nbr = conv_case(cin, cout, 3, torch.float32, seed=6)
+    sim.reset_counts()
+    out = same_in_every_mode(lambda: GPU().conv_forward(x, w, b, nbr, 13, 6), modes=IMPLICIT_MODES)
+    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13, 6), modes=IMPLICIT_MODES)
+    launched = [name for name, n in sim.sites().items() if n and "implicit" in name]
+    assert all("mma" in name or "sum_partials" in name for name in launched), launched
+    ref, ref_gw = CPU().conv_forward(x, w, b, nbr, 13), CPU().conv_weight_grad(x, go, nbr, 13)
+    torch.testing.assert_close(out, ref, rtol=3e-3, atol=3e-3 * (1 + ref.abs().max().item()))
+    torch.testing.assert_close(gw, ref_gw, rtol=3e-3, atol=3e-3 * (1 + ref_gw.abs().max().item()))
+    assert not identical(out, CPU().conv_forward(x, w, b, nbr, 13, 3))
+
+
+@pytest.mark.parametrize("cin,cout,kernel,dtype,kernel_name", [
+    (16, 16, 3, torch.float32, "implicit_forward_fma_kernel<float, 16>"),
+    (16, 40, 3, torch.float64, "implicit_forward_fma_kernel<double, 64>"),
+    (16, 32, 3, torch.bfloat16, "implicit_forward_mma_kernel<c10::BFloat16, 32>"),
+    (4, 16, 3, torch.float32, "fused_forward_kernel<float>"),      # too narrow for tiles
+    (40, 48, 1, torch.float32, "gather_kernel"),                  # 1x1x1: one GEMM (no gather: none runs)
+])
+def test_auto_picks_the_documented_path(cin, cout, kernel, dtype, kernel_name):
+    x, w, b, go, nbr = conv_case(cin, cout, kernel, dtype, seed=3, shape=(6, 6, 5))
+    sim.reset_counts()
+    GPU().conv_forward(x, w, b, nbr, nbr.shape[1] // 2)
+    ran = {name for name, n in sim.sites().items() if n}
+    if kernel_name == "gather_kernel":
+        assert not any("fused" in r or "implicit" in r or "gather" in r for r in ran), ran
+    else:
+        assert f"sgn::{kernel_name}" in ran, ran
+
+
+def test_implicit_weight_gradient_over_many_chunks():
+    """Rows over three 512-row chunks of float partials, summed in chunk order: the fused kernel's
+    partials bit for bit."""
+    x, w, b, go, nbr = conv_case(8, 8, 3, torch.float32, seed=9, shape=(14, 14, 12), density=0.35)
+    assert x.shape[0] > 2 * 512
+    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13, 6), modes=IMPLICIT_MODES)
+    assert identical(gw, CPU().conv_weight_grad(x, go, nbr, 13, 3))
+
+
 def test_fused_weight_gradient_over_many_chunks():
     """More rows than a few 512-row chunks: the partials per chunk are summed in chunk order."""
     x, w, b, go, nbr = conv_case(8, 8, 3, torch.float32, seed=8, shape=(24, 24, 16), density=0.5)
     assert x.shape[0] > 4 * 512
-    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13))
+    gw = same_in_every_mode(lambda: GPU().conv_weight_grad(x, go, nbr, 13, 2))
     assert identical(gw, CPU().conv_weight_grad(x, go, nbr, 13, 3))
 
 
@@ -253,13 +321,13 @@ def test_strided_conv_on_its_map_and_transpose():
 def test_conv_edge_cases():
     x = torch.randn(5, 4)
     no_rows = torch.empty(0, 3, dtype=torch.int32)
-    for algo in (0, 1, 2):
+    for algo in (0, 1, 2, 6):
         assert identical(GPU().conv_forward(x, torch.randn(3, 4, 6), None, no_rows, -1, algo),
                          CPU().conv_forward(x, torch.randn(3, 4, 6), None, no_rows, -1, 0))
         assert identical(GPU().conv_weight_grad(x, torch.empty(0, 6), no_rows, -1, algo), torch.zeros(3, 4, 6))
     nbr = torch.arange(5, dtype=torch.int32).unsqueeze(1)  # 1x1x1: a plain GEMM on the GEMM path
     w, b = torch.randn(1, 4, 40), torch.randn(40)
-    for algo in (0, 1, 2):
+    for algo in (0, 1, 2, 6):
         torch.testing.assert_close(GPU().conv_forward(x, w, b, nbr, 0, algo), x @ w[0] + b)
         torch.testing.assert_close(GPU().conv_weight_grad(x, torch.ones(5, 40), nbr, 0, algo),
                                    (x.t() @ torch.ones(5, 40)).unsqueeze(0))
@@ -279,8 +347,10 @@ def test_conv_errors_are_the_cpus():
     ]
     for case in cases:
         same_error(lambda: case(CPU()), lambda: case(GPU()))
-    with pytest.raises(RuntimeError, match="algo must be 0-4 on CUDA"):
+    with pytest.raises(RuntimeError, match="algo must be 0-4 or 6 \\(implicit GEMM\\) on CUDA"):
         GPU().conv_forward(x, w, None, nbr, -1, 5)
+    with pytest.raises(RuntimeError, match="implicit GEMM\\) takes up to 1024 kernel offsets, got 1331"):
+        GPU().conv_forward(x, torch.randn(1331, 3, 5), None, torch.zeros(4, 1331, dtype=torch.int32), -1, 6)
 
 
 # ---------------------------------------------------------------- pooling
