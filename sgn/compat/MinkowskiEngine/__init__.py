@@ -27,7 +27,7 @@ from sgn.compat.MinkowskiEngine.coordinate_manager import (CoordinateManager, Co
                                                            set_coordinate_map_type, set_gpu_allocator,
                                                            set_memory_manager_backend)
 from sgn.compat.MinkowskiEngine.coordinate_map_key import CoordinateMapKey
-from sgn.compat.MinkowskiEngine.errors import refused
+from sgn.compat.MinkowskiEngine.errors import refused as _refused
 from sgn.compat.MinkowskiEngine.interpolation import MinkowskiInterpolation, MinkowskiInterpolationFunction
 from sgn.compat.MinkowskiEngine.kernel_generator import (KernelGenerator, KernelRegion, convert_region_type,
                                                          get_kernel_volume)
@@ -68,10 +68,11 @@ from sgn.compat.MinkowskiEngine.union import MinkowskiUnion, MinkowskiUnionFunct
 
 # ME's module names, for ``ME.MinkowskiFunctional.relu`` and ``import MinkowskiEngine.X``
 from sgn.compat.MinkowskiEngine import functional as MinkowskiFunctional  # noqa: E402
+from sgn.compat.MinkowskiEngine import ops as MinkowskiOps  # noqa: E402
 from sgn.compat.MinkowskiEngine import modules, utils  # noqa: E402
 
 __version__ = "0.5.4"  # the MinkowskiEngine release whose API this follows
 
-print_diagnostics = refused("print_diagnostics", "ME's build report; sgn.sparse.backend_info() is sgn's")
+print_diagnostics = _refused("print_diagnostics", "ME's build report; sgn.sparse.backend_info() is sgn's")
 
 __all__ = [name for name in dir() if not name.startswith("_")] + ["__version__"]

@@ -1,5 +1,6 @@
 """``MinkowskiEngine.MinkowskiFunctional``: ``torch.nn.functional``'s element-wise functions over the
-features of a SparseTensor or TensorField (``MEF.relu(x)``, ...), returning the same type."""
+features of a SparseTensor or TensorField (``MEF.relu(x)``, ...), returning the same type, and its
+losses of the features against a target tensor (``MEF.cross_entropy(x, labels)``)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,25 @@ def _wrap(name: str):
     return apply
 
 
+_LOSSES = ("binary_cross_entropy", "binary_cross_entropy_with_logits", "poisson_nll_loss", "cross_entropy",
+           "hinge_embedding_loss", "kl_div", "l1_loss", "mse_loss", "multilabel_margin_loss",
+           "multilabel_soft_margin_loss", "multi_margin_loss", "nll_loss", "smooth_l1_loss", "soft_margin_loss")
+
+
+def _loss(name: str):
+    fn = getattr(F, name)
+
+    def loss(input, target, *args, **kwargs):
+        return fn(input.F, target, *args, **kwargs)
+
+    loss.__name__ = loss.__qualname__ = name
+    loss.__doc__ = f"``torch.nn.functional.{name}(input.F, target, ...)``."
+    return loss
+
+
 for _name in _NAMES:
     globals()[_name] = _wrap(_name)
+for _name in _LOSSES:
+    globals()[_name] = _loss(_name)
 
-__all__ = list(_NAMES)
+__all__ = list(_NAMES + _LOSSES)

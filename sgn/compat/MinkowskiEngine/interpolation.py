@@ -12,12 +12,13 @@ from sgn.compat.MinkowskiEngine.errors import require
 from sgn.compat.MinkowskiEngine.spmm import spmm
 
 
-def interpolate_features(input, tfield: torch.Tensor):
-    """``(features [M, C], in_map, out_map, weights)`` of ``input`` at ``tfield [M, 1 + D]``."""
-    require(tfield.dim() == 2 and tfield.shape[1] == input.D + 1,
-            f"tfield must be [M, {input.D + 1}] (batch index first), got {tuple(tfield.shape)}")
-    in_map, out_map, weights = input.coordinate_manager.interpolation_map_weight(input.coordinate_map_key, tfield)
-    feats = spmm(out_map, in_map, weights, torch.Size([tfield.shape[0], len(input)]), input.F)
+def interpolate_features(features: torch.Tensor, key, manager, tfield: torch.Tensor):
+    """``(features [M, C], in_map, out_map, weights)``: the features ``[N, C]`` of ``key``'s map
+    interpolated at ``tfield [M, 1 + D]``."""
+    require(tfield.dim() == 2 and tfield.shape[1] == manager.D + 1,
+            f"tfield must be [M, {manager.D + 1}] (batch index first), got {tuple(tfield.shape)}")
+    in_map, out_map, weights = manager.interpolation_map_weight(key, tfield)
+    feats = spmm(out_map, in_map, weights, torch.Size([tfield.shape[0], features.shape[0]]), features)
     return feats, in_map, out_map, weights
 
 
@@ -27,10 +28,7 @@ class MinkowskiInterpolationFunction:
 
     @staticmethod
     def apply(input_features, tfield, in_coordinate_map_key, coordinate_manager=None):
-        from sgn.compat.MinkowskiEngine.sparse_tensor import SparseTensor
-
-        x = SparseTensor._on_map(input_features, in_coordinate_map_key, coordinate_manager)
-        return interpolate_features(x, tfield)
+        return interpolate_features(input_features, in_coordinate_map_key, coordinate_manager, tfield)
 
 
 class MinkowskiInterpolation(MinkowskiModuleBase):
@@ -44,7 +42,8 @@ class MinkowskiInterpolation(MinkowskiModuleBase):
 
     def forward(self, input, tfield: torch.Tensor):
         """input: SparseTensor ``[N, C]``; tfield ``[M, 1 + D]`` -> ``[M, C]``."""
-        out_feat, in_map, out_map, weights = interpolate_features(input, tfield)
+        out_feat, in_map, out_map, weights = interpolate_features(input.F, input.coordinate_map_key,
+                                                                  input.coordinate_manager, tfield)
         ret = [out_feat]
         if self.return_kernel_map:
             ret.append((in_map, out_map))

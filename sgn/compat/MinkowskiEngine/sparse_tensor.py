@@ -14,8 +14,10 @@ from sgn.compat.MinkowskiEngine.constants import GPUMemoryAllocatorType, Minkows
 from sgn.compat.MinkowskiEngine.coordinate_manager import CoordinateManager
 from sgn.compat.MinkowskiEngine.coordinate_map_key import CoordinateMapKey
 from sgn.compat.MinkowskiEngine.errors import require
+from sgn.compat.MinkowskiEngine.interpolation import interpolate_features
+from sgn.compat.MinkowskiEngine.spmm import spmm
 from sgn.compat.MinkowskiEngine.tensor import (COORDINATE_KEY_DIFFERENT_ERROR, SparseTensorQuantizationMode, Tensor,
-                                               new_manager)
+                                               new_manager, register, tensor_type)
 from sgn.sparse.scatter import scatter_max, scatter_mean, scatter_sum
 
 Q = SparseTensorQuantizationMode
@@ -41,6 +43,7 @@ def quantize_features(features: torch.Tensor, unique_index: torch.Tensor, invers
                      f"rows repeat a coordinate")
 
 
+@register
 class SparseTensor(Tensor):
     """ME's sparse tensor.
 
@@ -240,9 +243,7 @@ class SparseTensor(Tensor):
     def interpolate(self, X):
         """Features at the points of the tensor field ``X`` (splat weights if ``X.splat()`` made this
         map, else :meth:`features_at_coordinates`)."""
-        from sgn.compat.MinkowskiEngine.spmm import spmm
-        from sgn.compat.MinkowskiEngine.tensor_field import TensorField
-
+        TensorField = tensor_type("TensorField")
         require(isinstance(X, TensorField), f"X must be a TensorField, got {type(X).__name__}")
         if self.coordinate_map_key in X._splat:
             tensor_map, field_map, weights, size = X._splat[self.coordinate_map_key]
@@ -256,7 +257,7 @@ class SparseTensor(Tensor):
         """This tensor's features at the points of ``X``: a TensorField (``X`` a TensorField this map
         was made from or is a stride of), or ``X``'s input rows (``X`` a SparseTensor made from
         coordinates, on this map)."""
-        from sgn.compat.MinkowskiEngine.tensor_field import TensorField
+        TensorField = tensor_type("TensorField")
 
         require(X.quantization_mode in (Q.RANDOM_SUBSAMPLE, Q.UNWEIGHTED_AVERAGE),
                 "slice only available for sparse tensors with quantization RANDOM_SUBSAMPLE or UNWEIGHTED_AVERAGE")
@@ -275,7 +276,7 @@ class SparseTensor(Tensor):
 
     def cat_slice(self, X):
         """As :meth:`slice`, with ``X``'s own features concatenated after this tensor's."""
-        from sgn.compat.MinkowskiEngine.tensor_field import TensorField
+        TensorField = tensor_type("TensorField")
 
         require(X.quantization_mode in (Q.RANDOM_SUBSAMPLE, Q.UNWEIGHTED_AVERAGE),
                 "slice only available for sparse tensors with quantization RANDOM_SUBSAMPLE or UNWEIGHTED_AVERAGE")
@@ -300,9 +301,7 @@ class SparseTensor(Tensor):
         require(query_coordinates.device == self.device,
                 f"query coordinates device ({query_coordinates.device}) does not match the sparse tensor device "
                 f"({self.device}).")
-        from sgn.compat.MinkowskiEngine.interpolation import interpolate_features
-
-        return interpolate_features(self, query_coordinates)[0]
+        return interpolate_features(self.F, self.coordinate_map_key, self.coordinate_manager, query_coordinates)[0]
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}({os.linesep}  coordinates={self.C}{os.linesep}  features={self.F}"

@@ -91,6 +91,21 @@ def new_manager(D: int, device, minkowski_algorithm=None, allocator_type=None):
                              minkowski_algorithm=minkowski_algorithm)
 
 
+_TYPES: dict[str, type] = {}
+
+
+def register(cls: type) -> type:
+    """Record a tensor type by name, so that ``SparseTensor`` can make ``TensorField``s and back
+    without the two modules importing each other."""
+    _TYPES[cls.__name__] = cls
+    return cls
+
+
+def tensor_type(name: str) -> type:
+    """``"SparseTensor"`` or ``"TensorField"`` (registered when the package is imported)."""
+    return _TYPES[name]
+
+
 class Tensor:
     """The base of ``SparseTensor`` and ``TensorField``: features ``F [N, C]``, coordinates
     ``C [N, 1 + D]`` (batch index first), a coordinate manager and a key into it."""

@@ -18,7 +18,7 @@ from sgn.compat.MinkowskiEngine.errors import require
 from sgn.compat.MinkowskiEngine.sparse_tensor import SparseTensor, quantize_features
 from sgn.compat.MinkowskiEngine.spmm import spmm
 from sgn.compat.MinkowskiEngine.tensor import (COORDINATE_KEY_DIFFERENT_ERROR, COORDINATE_MANAGER_DIFFERENT_ERROR,
-                                               SparseTensorQuantizationMode, Tensor, new_manager)
+                                               SparseTensorQuantizationMode, Tensor, new_manager, register)
 
 Q = SparseTensorQuantizationMode
 
@@ -32,6 +32,7 @@ def create_splat_coordinates(coordinates: torch.Tensor) -> torch.Tensor:
     return (base.unsqueeze(1) + corners.unsqueeze(0)).reshape(-1, d + 1)
 
 
+@register
 class TensorField(Tensor):
     """ME's tensor field.
 
