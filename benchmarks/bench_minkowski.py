@@ -84,14 +84,15 @@ def step(ME, net, coords, feats, labels) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="a small scene, one round (a smoke run)")
+    ap.add_argument("--quick", action="store_true", help="a small scene, one round, no warm-up (a smoke run)")
     ap.add_argument("--voxel", type=float, default=0.05, help="voxel size in metres (default 0.05)")
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds (default 5)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", default=None, help="JSON path (default benchmarks/results/minkowski_t<threads>.json)")
     args = ap.parse_args(argv)
+    warmup = 0 if args.quick else 1
     if args.quick:
-        args.voxel, args.rounds = 0.2, 1
+        args.voxel, args.rounds = 0.35, 1
     torch.set_num_threads(args.threads)
     coords, feats = room(args.voxel, seed=0)
     labels = torch.randint(0, 20, (len(coords),), generator=torch.Generator().manual_seed(1))
@@ -118,11 +119,11 @@ def main(argv=None) -> int:
         print(f"max |ME - ours| / max |ME| = {agreement:.2e}")
 
     times = {name: [] for name in libs}
-    for r in range(args.rounds + 1):  # round 0 warms up
+    for r in range(args.rounds + warmup):  # (the first round warms up)
         for name, ME in libs.items():
             nets[name].zero_grad(set_to_none=True)
             t = step(ME, nets[name], coords, feats, labels)
-            if r:
+            if r >= warmup:
                 times[name].append(t)
     med = {name: statistics.median(ts) for name, ts in times.items()}
     print(f"| {'library':<28} | forward + backward s (median of {args.rounds}) | rounds |")

@@ -1,0 +1,33 @@
+"""benchmarks/bench_minkowski.py runs (a quick in-process run; ours alone where MinkowskiEngine is
+not installed, as in CI)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import torch
+
+from tests.helpers import REPO
+
+
+def test_quick_run_times_minkunet34c_and_writes_its_report(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("bench_minkowski", os.path.join(REPO, "benchmarks",
+                                                                                  "bench_minkowski.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "minkowski.json"
+    threads = torch.get_num_threads()
+    try:
+        assert bench.main(["--quick", "--json", str(out)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    report = json.loads(out.read_text())
+    assert report["parameters"] == 37856052 and report["voxels"] > 500 and report["rounds"] == 1
+    assert report["median_seconds"]["sgn.compat.MinkowskiEngine"] > 0
+    if bench.real is None:
+        assert report["me_over_ours_median"] is None and report["minkowskiengine_error"]
+    else:
+        assert report["me_over_ours_median"] > 0 and report["max_rel_output_difference"] < 1e-3
+    assert "MinkUNet34C" in capsys.readouterr().out
