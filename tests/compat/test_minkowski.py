@@ -152,9 +152,9 @@ def test_fixture_file_is_the_scripts_and_mes(real):
 
 # ---------------------------------------------------------------- against dense torch
 
-def draw(D, shape, batch=2, channels=3, density=0.3, seed=0, tensor_stride=1, dtype=torch.float64):
-    coords, feats = fixtures.draw(shape, batch, channels, density, seed, tensor_stride, dtype)
-    return coords, feats
+def draw(shape, batch=2, channels=3, density=0.3, seed=0, tensor_stride=1, dtype=torch.float64):
+    """Unique random coordinates (random order) and float64 features (fixtures.draw)."""
+    return fixtures.draw(shape, batch, channels, density, seed, tensor_stride, dtype)
 
 
 def densify(coords, feats, shape, tensor_stride=1):
@@ -211,7 +211,7 @@ CONV_CASES = [  # D, shape, kernel, stride, dilation, tensor stride
 def test_conv_matches_dense_conv_at_mes_output_sites(D, shape, ks, stride, dil, ts):
     """A conv's outputs land on ``floor(c / (ts s)) * ts s`` and equal the dense conv with padding
     ``k // 2 * d`` (odd) or 0 (even) there, forward and backward."""
-    coords, feats = draw(D, shape, seed=sum(ks) + D, tensor_stride=ts)
+    coords, feats = draw(shape, seed=sum(ks) + D, tensor_stride=ts)
     leaf = feats.clone().requires_grad_()
     x = ME.SparseTensor(leaf, coordinates=coords, tensor_stride=ts)
     conv = ME.MinkowskiConvolution(3, 4, kernel_size=ks, stride=stride, dilation=dil, bias=True, dimension=D).double()
@@ -255,7 +255,7 @@ def dense_conv_nd(dense, kernel, kernel_size, stride, tensor_stride=1):
 
 def test_dense_brute_force_conv_is_conv3d():
     """(the 4D oracle below is checked against torch's conv3d first)"""
-    coords, feats = draw(3, (7, 6, 5), seed=3)
+    coords, feats = draw((7, 6, 5), seed=3)
     dense = densify(coords, feats, (7, 6, 5))
     kernel = torch.randn(27, 3, 2, dtype=torch.float64)
     ref = F.conv3d(dense, torch_weight(kernel, [3, 3, 3]), None, 2, 1)
@@ -266,7 +266,7 @@ def test_dense_brute_force_conv_is_conv3d():
 @pytest.mark.parametrize("stride", [1, 2])
 def test_4d_conv_and_transposed_conv_match_a_dense_4d_conv(stride):
     shape = (5, 4, 4, 3)
-    coords, feats = draw(4, shape, channels=2, density=0.2, seed=7)
+    coords, feats = draw(shape, channels=2, density=0.2, seed=7)
     x = ME.SparseTensor(feats.clone().requires_grad_(), coordinates=coords)
     conv = ME.MinkowskiConvolution(2, 3, kernel_size=3, stride=stride, dimension=4).double()
     y = conv(x)
@@ -291,7 +291,7 @@ TRANSPOSE_CASES = [(3, (8, 6, 6), (2, 2, 2), 2), (3, (8, 6, 6), (3, 3, 3), 2), (
 
 @pytest.mark.parametrize("D,shape,ks,stride", TRANSPOSE_CASES)
 def test_transposed_conv_matches_dense_conv_transpose_on_the_finer_map(D, shape, ks, stride):
-    coords, feats = draw(D, shape, seed=11 + D)
+    coords, feats = draw(shape, seed=11 + D)
     x = ME.SparseTensor(feats, coordinates=coords)
     down = ME.MinkowskiConvolution(3, 4, kernel_size=ks, stride=stride, dimension=D).double()
     y = down(x)
@@ -317,7 +317,7 @@ def test_transposed_conv_matches_dense_conv_transpose_on_the_finer_map(D, shape,
 def test_generative_transposed_conv_makes_every_reachable_site(ks, stride):
     """Its output sites are exactly the support of the dense conv_transpose of the input's
     occupancy, and its values the dense conv_transpose there."""
-    coords, feats = draw(3, (4, 4, 3), density=0.25, seed=5, tensor_stride=4)
+    coords, feats = draw((4, 4, 3), density=0.25, seed=5, tensor_stride=4)
     x = ME.SparseTensor(feats, coordinates=coords, tensor_stride=4)
     gen = ME.MinkowskiGenerativeConvolutionTranspose(3, 2, kernel_size=ks, stride=stride, dimension=3).double()
     z = gen(x)
@@ -337,7 +337,7 @@ def test_generative_transposed_conv_makes_every_reachable_site(ks, stride):
 
 
 def test_hypercross_conv_matches_a_dense_conv_with_a_cross_kernel():
-    coords, feats = draw(3, (7, 6, 5), seed=21)
+    coords, feats = draw((7, 6, 5), seed=21)
     x = ME.SparseTensor(feats, coordinates=coords)
     kg = ME.KernelGenerator(kernel_size=(3, 5, 3), region_type=ME.RegionType.HYPER_CROSS, dimension=3)
     conv = ME.MinkowskiConvolution(3, 2, kernel_generator=kg, dimension=3).double()
@@ -353,7 +353,7 @@ def test_hypercross_conv_matches_a_dense_conv_with_a_cross_kernel():
 
 @pytest.mark.parametrize("stride", [1, 2])
 def test_channelwise_conv_matches_a_dense_depthwise_conv(stride):
-    coords, feats = draw(3, (8, 6, 6), seed=23)
+    coords, feats = draw((8, 6, 6), seed=23)
     x = ME.SparseTensor(feats, coordinates=coords)
     conv = ME.MinkowskiChannelwiseConvolution(3, kernel_size=3, stride=stride, bias=True, dimension=3).double()
     y = conv(x)
@@ -366,7 +366,7 @@ def test_channelwise_conv_matches_a_dense_depthwise_conv(stride):
 @pytest.mark.parametrize("kind,ks,stride", [("Max", 2, 2), ("Avg", 2, 2), ("Sum", 2, 2), ("Max", 3, 2),
                                             ("Avg", 3, 2), ("Sum", 3, 1), ("Max", 3, 3)])
 def test_pooling_matches_dense_pooling_over_the_present_inputs(kind, ks, stride):
-    coords, feats = draw(3, (9, 6, 6), seed=ks * 7 + stride)
+    coords, feats = draw((9, 6, 6), seed=ks * 7 + stride)
     leaf = feats.clone().requires_grad_()
     x = ME.SparseTensor(leaf, coordinates=coords)
     y = getattr(ME, f"Minkowski{kind}Pooling")(kernel_size=ks, stride=stride, dimension=3)(x)
@@ -390,7 +390,7 @@ def test_pooling_matches_dense_pooling_over_the_present_inputs(kind, ks, stride)
 
 
 def test_pooling_transpose_copies_each_cells_row_or_sums_the_rows_that_reach_it():
-    coords, feats = draw(3, (8, 6, 6), seed=31)
+    coords, feats = draw((8, 6, 6), seed=31)
     x = ME.SparseTensor(feats, coordinates=coords)
     y = ME.MinkowskiSumPooling(kernel_size=2, stride=2, dimension=3)(x)
     z = ME.MinkowskiPoolingTranspose(kernel_size=2, stride=2, dimension=3)(y)
@@ -411,7 +411,7 @@ def per_batch(x, fn):
 
 
 def test_global_pooling_broadcast_and_instance_norm_match_per_batch_torch():
-    coords, feats = draw(3, (6, 5, 5), batch=3, seed=41)
+    coords, feats = draw((6, 5, 5), batch=3, seed=41)
     x = ME.SparseTensor(feats, coordinates=coords)
     for cls, fn in ((ME.MinkowskiGlobalSumPooling, lambda f: f.sum(0)), (ME.MinkowskiGlobalAvgPooling,
                                                                           lambda f: f.mean(0)),
@@ -438,7 +438,7 @@ def test_global_pooling_broadcast_and_instance_norm_match_per_batch_torch():
 
 
 def test_union_arithmetic_and_pruning_match_dense_sums():
-    coords, feats = draw(3, (6, 6, 5), seed=43)
+    coords, feats = draw((6, 6, 5), seed=43)
     x = ME.SparseTensor(feats, coordinates=coords)
     c2 = coords.clone()
     c2[:, 1] += 1
@@ -459,7 +459,7 @@ def test_union_arithmetic_and_pruning_match_dense_sums():
 
 
 def test_features_at_coordinates_interpolates_linearly():
-    coords, feats = draw(3, (6, 6, 5), density=0.5, seed=47)
+    coords, feats = draw((6, 6, 5), density=0.5, seed=47)
     x = ME.SparseTensor(feats, coordinates=coords)
     q = fixtures.query_points(coords, 9)
     got = x.features_at_coordinates(q)
@@ -475,7 +475,7 @@ def test_features_at_coordinates_interpolates_linearly():
 
 
 def test_tensor_field_quantizes_like_scatter_and_slices_back():
-    coords, _ = draw(3, (6, 6, 5), seed=53)
+    coords, _ = draw((6, 6, 5), seed=53)
     pts, feats = fixtures.field_points(coords, 3, 1)
     for mode, red in (("UNWEIGHTED_AVERAGE", "mean"), ("UNWEIGHTED_SUM", "sum"), ("MAX_POOL", "amax")):
         tf = ME.TensorField(feats, coordinates=pts, quantization_mode=getattr(ME.SparseTensorQuantizationMode, mode))
@@ -540,7 +540,7 @@ def test_sparse_quantize_and_collation():
 
 
 def test_dense_and_to_sparse_round_trip():
-    coords, feats = draw(3, (6, 6, 5), seed=59)
+    coords, feats = draw((6, 6, 5), seed=59)
     x = ME.SparseTensor(feats, coordinates=coords)
     d, mn, ts = x.dense()
     want = densify(coords, feats, (int(coords[:, 1].max()) + 1, int(coords[:, 2].max()) + 1,
@@ -559,7 +559,7 @@ def test_dense_and_to_sparse_round_trip():
 
 
 def test_gradcheck_of_the_layers_in_float64():
-    coords, feats = draw(3, (5, 4, 4), channels=2, density=0.35, seed=61)
+    coords, feats = draw((5, 4, 4), channels=2, density=0.35, seed=61)
     cm_feats = feats.clone().requires_grad_()
 
     def through(*layers):
@@ -604,7 +604,7 @@ def test_gradcheck_of_the_layers_in_float64():
 # ---------------------------------------------------------------- ME's coordinate-manager rules
 
 def test_strided_layers_land_on_shared_maps_and_transposed_ones_return():
-    coords, feats = draw(3, (8, 8, 6), seed=71)
+    coords, feats = draw((8, 8, 6), seed=71)
     x = ME.SparseTensor(feats, coordinates=coords)
     assert x.tensor_stride == [1, 1, 1] and x.coordinate_map_key == ME.CoordinateMapKey([1, 1, 1], "")
     same = ME.MinkowskiConvolution(3, 3, kernel_size=3, dimension=3).double()(x)
@@ -638,7 +638,7 @@ def test_strided_layers_land_on_shared_maps_and_transposed_ones_return():
 
 
 def test_a_second_tensor_of_one_manager_gets_a_new_string_id_and_sparse_tensors_share_managers():
-    coords, feats = draw(3, (6, 6, 5), seed=73)
+    coords, feats = draw((6, 6, 5), seed=73)
     x = ME.SparseTensor(feats, coordinates=coords)
     y = ME.SparseTensor(feats, coordinates=coords, coordinate_manager=x.coordinate_manager)
     assert y.coordinate_map_key != x.coordinate_map_key and y.tensor_stride == [1, 1, 1]
@@ -675,7 +675,7 @@ def test_empty_inputs_run_through_convs_pools_and_global_pools():
         y = layer.double()(x)
         assert y.F.shape[0] == 0
     assert x.dense(shape=torch.Size([2, 3, 4, 4, 4]))[0].shape == (2, 3, 4, 4, 4)
-    coords, feats = draw(3, (6, 6, 5), seed=75)
+    coords, feats = draw((6, 6, 5), seed=75)
     t = ME.SparseTensor(feats, coordinates=coords)
     pruned = ME.MinkowskiPruning()(t, torch.zeros(len(t), dtype=torch.bool))
     assert len(ME.MinkowskiConvolution(3, 2, kernel_size=3, dimension=3).double()(pruned)) == 0
@@ -688,7 +688,7 @@ def test_one_voxel_per_batch_item_pools_globally():
 
 
 def test_bad_input_gets_one_error_naming_it():
-    coords, feats = draw(3, (6, 6, 5), seed=77)
+    coords, feats = draw((6, 6, 5), seed=77)
     with pytest.raises(ValueError, match=r"number of rows in features \(3\) and coordinates"):
         ME.SparseTensor(feats[:3], coordinates=coords)
     with pytest.raises(ValueError, match="coordinates must be .* int32|Either coordinates"):
