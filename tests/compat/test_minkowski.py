@@ -601,6 +601,48 @@ def test_gradcheck_of_the_layers_in_float64():
     assert torch.autograd.gradcheck(union, (fx, feats.clone().requires_grad_()))
 
 
+def test_the_remaining_wrappers_match_torch():
+    coords, feats = draw((6, 6, 5), seed=81)
+    x = ME.SparseTensor(feats, coordinates=coords)
+    y = ME.MinkowskiConvolution(3, 3, kernel_size=3, dimension=3).double()(x)
+    assert torch.equal(ME.sum(x, y, x).F, x.F + y.F + x.F) and torch.equal(ME.mean([x, y]).F, (x.F + y.F) / 2)
+    torch.testing.assert_close(ME.var(x, y).F, ((x.F - (x.F + y.F) / 2) ** 2 + (y.F - (x.F + y.F) / 2) ** 2) / 2)
+    stack = ME.MinkowskiStackCat(ME.MinkowskiReLU(), ME.MinkowskiSigmoid())
+    assert torch.equal(stack(x).F, torch.cat([x.F.relu(), x.F.sigmoid()], 1))
+    assert torch.equal(ME.MinkowskiStackSum(ME.MinkowskiReLU(), ME.MinkowskiTanh())(x).F, x.F.relu() + x.F.tanh())
+    assert torch.equal(ME.MinkowskiToFeature()(x), x.F)
+    assert torch.equal(ME.MinkowskiFunctional.leaky_relu(x, 0.2).F, F.leaky_relu(x.F, 0.2))
+    labels = torch.arange(len(x)) % 3
+    torch.testing.assert_close(ME.MinkowskiFunctional.cross_entropy(x, labels), F.cross_entropy(x.F, labels))
+    q = fixtures.query_points(coords, 5)
+    out, (in_map, out_map), w = ME.MinkowskiInterpolation(True, True)(x, q)
+    torch.testing.assert_close(out, x.features_at_coordinates(q))
+    assert in_map.shape == out_map.shape == w.shape
+    rows, cols, vals = torch.tensor([0, 0, 2]), torch.tensor([1, 2, 0]), torch.tensor([1.0, 2.0, 3.0])
+    mat = torch.randn(3, 2)
+    dense_s = torch.zeros(3, 3).index_put((rows, cols), vals, accumulate=True)
+    torch.testing.assert_close(ME.spmm(rows, cols, vals, torch.Size([3, 3]), mat), dense_s @ mat)
+    torch.testing.assert_close(ME.MinkowskiSPMMAverageFunction().apply(rows, cols, torch.Size([3, 3]), mat),
+                               torch.stack([mat[[1, 2]].mean(0), torch.zeros(2), mat[0]]))
+    stable = ME.MinkowskiStableInstanceNorm(3).double()
+    ref = torch.cat([F.instance_norm(x.F[x.C[:, 0] == b].t()[None], eps=1e-6)[0].t() for b in range(2)])
+    order = torch.cat([(x.C[:, 0] == b).nonzero().squeeze(1) for b in range(2)])
+    torch.testing.assert_close(stable(x).F[order], ref)
+    net = torch.nn.Sequential(ME.MinkowskiConvolution(3, 4, kernel_size=3, dimension=3), ME.MinkowskiBatchNorm(4),
+                              torch.nn.Sequential(ME.MinkowskiBatchNorm(4))).double()
+    net(x)  # running statistics
+    net.eval()
+    synced = ME.MinkowskiSyncBatchNorm.convert_sync_batchnorm(net)
+    assert isinstance(synced[1], ME.MinkowskiSyncBatchNorm) and isinstance(synced[2][0], ME.MinkowskiSyncBatchNorm)
+    assert synced[1].bn.weight is net[1].bn.weight and torch.equal(synced[1].bn.running_var, net[1].bn.running_var)
+    assert isinstance(synced[1].bn, torch.nn.SyncBatchNorm)
+    moved = x.to(torch.float32)
+    assert moved.dtype == torch.float32 and moved.coordinate_map_key == x.coordinate_map_key
+    cpu = x.cpu()
+    assert cpu.coordinate_manager is x.coordinate_manager and torch.equal(cpu.C, x.C)
+    assert x.detach() is x and not x.requires_grad
+
+
 # ---------------------------------------------------------------- ME's coordinate-manager rules
 
 def test_strided_layers_land_on_shared_maps_and_transposed_ones_return():

@@ -50,7 +50,8 @@ class MinkowskiSyncBatchNorm(MinkowskiBatchNorm):
     @classmethod
     def convert_sync_batchnorm(cls, module, process_group=None):
         """Every ``MinkowskiBatchNorm`` of ``module`` replaced by a ``MinkowskiSyncBatchNorm`` sharing
-        its parameters and running statistics."""
+        its parameters and running statistics. (ME's then puts the original ``BatchNorm1d`` back
+        into the new layer's ``bn``, its child loop running over the old layer: not here.)"""
         out = module
         if isinstance(module, MinkowskiBatchNorm) and not isinstance(module, MinkowskiSyncBatchNorm):
             bn = module.bn
@@ -65,6 +66,7 @@ class MinkowskiSyncBatchNorm(MinkowskiBatchNorm):
             out.bn.num_batches_tracked = bn.num_batches_tracked
             if hasattr(module, "qconfig"):
                 out.bn.qconfig = module.bn.qconfig
+            return out
         for name, child in module.named_children():
             out.add_module(name, cls.convert_sync_batchnorm(child, process_group))
         return out
