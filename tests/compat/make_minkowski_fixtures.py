@@ -237,7 +237,9 @@ def case_dense(ME, inp):
     y = ME.MinkowskiConvolution(inp["features"].shape[1], 2, kernel_size=2, stride=2, dimension=inp["D"]).double()
     fill_parameters(y, 8)
     z = y(x)
-    return [x.dense()[0], z.dense()[0], z.dense(min_coordinate=torch.IntTensor([0] * inp["D"]))[0]], [y]
+    d = z.dense(min_coordinate=torch.IntTensor([0] * inp["D"]))[0]
+    back = ME.to_sparse(d)
+    return [x.dense()[0], z.dense()[0], d, back, ME.MinkowskiToDenseTensor(d.shape)(back)], [y]
 
 
 def case_global_pools(ME, inp):

@@ -611,6 +611,10 @@ def test_the_remaining_wrappers_match_torch():
     assert torch.equal(stack(x).F, torch.cat([x.F.relu(), x.F.sigmoid()], 1))
     assert torch.equal(ME.MinkowskiStackSum(ME.MinkowskiReLU(), ME.MinkowskiTanh())(x).F, x.F.relu() + x.F.tanh())
     assert torch.equal(ME.MinkowskiToFeature()(x), x.F)
+    lin = ME.MinkowskiLinear(3, 2).double()
+    assert torch.equal(lin(x).F, lin.linear(x.F)) and lin(x).coordinate_map_key == x.coordinate_map_key
+    assert torch.equal(ME.MinkowskiDropout(0.5).eval()(x).F, x.F)
+    assert torch.equal(ME.cat(x, y).F, torch.cat([x.F, y.F], 1))
     assert torch.equal(ME.MinkowskiFunctional.leaky_relu(x, 0.2).F, F.leaky_relu(x.F, 0.2))
     labels = torch.arange(len(x)) % 3
     torch.testing.assert_close(ME.MinkowskiFunctional.cross_entropy(x, labels), F.cross_entropy(x.F, labels))
@@ -632,10 +636,12 @@ def test_the_remaining_wrappers_match_torch():
                               torch.nn.Sequential(ME.MinkowskiBatchNorm(4))).double()
     net(x)  # running statistics
     net.eval()
+    before, weight, running_var = net(x).F, net[1].bn.weight, net[1].bn.running_var
     synced = ME.MinkowskiSyncBatchNorm.convert_sync_batchnorm(net)
     assert isinstance(synced[1], ME.MinkowskiSyncBatchNorm) and isinstance(synced[2][0], ME.MinkowskiSyncBatchNorm)
-    assert synced[1].bn.weight is net[1].bn.weight and torch.equal(synced[1].bn.running_var, net[1].bn.running_var)
-    assert isinstance(synced[1].bn, torch.nn.SyncBatchNorm)
+    assert synced is net and isinstance(synced[1].bn, torch.nn.SyncBatchNorm)  # (containers converted in place)
+    assert synced[1].bn.weight is weight and synced[1].bn.running_var is running_var
+    torch.testing.assert_close(synced(x).F, before)  # (eval: the running statistics, as BatchNorm1d did)
     moved = x.to(torch.float32)
     assert moved.dtype == torch.float32 and moved.coordinate_map_key == x.coordinate_map_key
     cpu = x.cpu()

@@ -66,7 +66,7 @@ class MinkowskiSyncBatchNorm(MinkowskiBatchNorm):
             out.bn.num_batches_tracked = bn.num_batches_tracked
             if hasattr(module, "qconfig"):
                 out.bn.qconfig = module.bn.qconfig
-            return out
+            return out.train(module.training)  # (as torch's convert_sync_batchnorm; ME's leaves it training)
         for name, child in module.named_children():
             out.add_module(name, cls.convert_sync_batchnorm(child, process_group))
         return out
