@@ -20,10 +20,8 @@ it inverts, reversed.
 from __future__ import annotations
 
 import itertools
-import logging
 import warnings
 from collections.abc import Sequence
-from typing import Union
 
 import numpy as np
 import torch
@@ -36,8 +34,6 @@ from sgn.compat.MinkowskiEngine.coordinate_map_key import CoordinateMapKey
 from sgn.compat.MinkowskiEngine.errors import require, unsupported
 from sgn.compat.MinkowskiEngine.kernel_generator import region_offsets
 from sgn.sparse.kernel_maps import KernelMap
-
-log = logging.getLogger(__name__)
 
 _allocator_type = GPUMemoryAllocatorType.PYTORCH
 _coordinate_map_type = CoordinateMapType.CPU
