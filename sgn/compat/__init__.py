@@ -51,7 +51,8 @@ _MINKOWSKI = {"MinkowskiEngine": _ME, **{f"MinkowskiEngine.{name}": f"{_ME}.{our
     ("MinkowskiNonlinearity", "nonlinearity"), ("MinkowskiBroadcast", "broadcast"), ("MinkowskiPruning", "pruning"),
     ("MinkowskiUnion", "union"), ("MinkowskiInterpolation", "interpolation"), ("MinkowskiOps", "ops"),
     ("MinkowskiFunctional", "functional"), ("MinkowskiNetwork", "network"), ("MinkowskiCommon", "common"),
-    ("sparse_matrix_functions", "spmm"))}}
+    ("sparse_matrix_functions", "spmm"))},
+    "MinkowskiEngineBackend": f"{_ME}.backend", "MinkowskiEngineBackend._C": f"{_ME}.backend"}
 _TORCH_SCATTER = {name: "sgn.compat.torch_scatter" for name in (
     "torch_scatter", "torch_scatter.scatter", "torch_scatter.segment_csr", "torch_scatter.segment_coo",
     "torch_scatter.composite", "torch_scatter.utils")}

@@ -789,10 +789,16 @@ import MinkowskiEngine as ME
 import MinkowskiEngine.MinkowskiFunctional as MEF
 from MinkowskiEngine.modules.resnet_block import BasicBlock
 from MinkowskiEngine.utils import sparse_quantize
+import MinkowskiEngineBackend._C as MEB
 import torch
+try:
+    MEB.ConvolutionForwardCPU
+    raise SystemExit("not refused")
+except NotImplementedError as e:
+    assert "MinkowskiEngineBackend._C.ConvolutionForwardCPU" in str(e)
 x = ME.SparseTensor(torch.ones(2, 3), coordinates=torch.tensor([[0, 0, 0], [0, 1, 1]]).int())
 print("OK", ME.__version__, ME.SparseTensor.__module__, BasicBlock.__module__, MEF.relu(x).F.shape[1],
-      sparse_quantize.__module__)
+      sparse_quantize.__module__, MEB.RegionType.HYPER_CROSS)
 """
 
 
@@ -807,7 +813,7 @@ def test_install_makes_minkowskiengine_imports_resolve_here():
     out = _run("")
     assert out.startswith("OK 0.5.4 sgn.compat.MinkowskiEngine.sparse_tensor "
                           "sgn.compat.MinkowskiEngine.modules.resnet_block 3 "
-                          "sgn.compat.MinkowskiEngine.utils.quantization"), out
+                          "sgn.compat.MinkowskiEngine.utils.quantization RegionType.HYPER_CROSS"), out
     assert "MinkowskiEngine" not in sys.modules  # import sgn never installs
 
 

@@ -7,39 +7,45 @@ and have no effect: sgn picks its own kernels.
 
 from __future__ import annotations
 
-from enum import IntEnum
+from enum import Enum, IntEnum
 
 import torch
 
 
-class GPUMemoryAllocatorType(IntEnum):
+class _MEEnum(IntEnum):
+    """An int enum printed as ME's pybind enums are (``RegionType.HYPER_CUBE``)."""
+
+    __str__ = Enum.__str__
+
+
+class GPUMemoryAllocatorType(_MEEnum):
     PYTORCH = 0
     CUDA = 1
 
 
-class CUDAKernelMapMode(IntEnum):
+class CUDAKernelMapMode(_MEEnum):
     MEMORY_EFFICIENT = 0
     SPEED_OPTIMIZED = 1
 
 
-class MinkowskiAlgorithm(IntEnum):
+class MinkowskiAlgorithm(_MEEnum):
     DEFAULT = 0
     MEMORY_EFFICIENT = 1
     SPEED_OPTIMIZED = 2
 
 
-class CoordinateMapType(IntEnum):
+class CoordinateMapType(_MEEnum):
     CPU = 0
     CUDA = 1
 
 
-class RegionType(IntEnum):
+class RegionType(_MEEnum):
     HYPER_CUBE = 0
     HYPER_CROSS = 1
     CUSTOM = 2
 
 
-class PoolingMode(IntEnum):
+class PoolingMode(_MEEnum):
     LOCAL_SUM_POOLING = 0
     LOCAL_AVG_POOLING = 1
     LOCAL_MAX_POOLING = 2
@@ -54,12 +60,12 @@ class PoolingMode(IntEnum):
     GLOBAL_MAX_POOLING_PYTORCH_INDEX = 11
 
 
-class BroadcastMode(IntEnum):
+class BroadcastMode(_MEEnum):
     ELEMENTWISE_ADDITON = 0  # (sic: ME's spelling)
     ELEMENTWISE_MULTIPLICATION = 1
 
 
-class ConvolutionMode(IntEnum):
+class ConvolutionMode(_MEEnum):
     DEFAULT = 0
     DIRECT_GEMM = 1
     COPY_GEMM = 2
