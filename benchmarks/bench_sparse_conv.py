@@ -328,22 +328,37 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-    ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/sparse_conv[_cuda].json)")
+    ap.add_argument("--json", default=None, help="JSON path (default benchmarks/results/sparse_conv[_cuda].json)")
+    ap.add_argument("--out", dest="json", default=None, help=argparse.SUPPRESS)  # the old name of --json
     ap.add_argument("--alternate", type=int, default=0, metavar="N",
                     help="also time W1 (the 128->128 k3 15%% case) forward+backward in N rounds alternating ours "
                          "and spconv (CPU), for ratios that a drifting machine speed does not bias")
     ap.add_argument("--layers-only", action="store_true",
                     help="only the (e)-(h) layer rows (transposed conv, pooling, 2D, the spconv API)")
+    ap.add_argument("--voxelize-only", action="store_true",
+                    help="only the voxelisation row (spconv's Point2VoxelCPU3d against sgn's, alternating)")
     args = ap.parse_args(argv)
     global DEVICE
     DEVICE = torch.device(args.device)
     if DEVICE.type == "cuda" and not torch.cuda.is_available():
         print("--device cuda: CUDA is not available", file=sys.stderr)
         return 2
-    if args.out is None:
+    if args.json is None:
         name = "sparse_conv.json" if DEVICE.type == "cpu" else f"sparse_conv_{DEVICE.type}.json"
-        args.out = os.path.join(os.path.dirname(__file__), "results", name)
+        args.json = os.path.join(os.path.dirname(__file__), "results", name)
     torch.set_num_threads(args.threads)
+    if args.voxelize_only:
+        from voxelize_row import print_rows, voxelize_rows  # (benchmarks/ is this script's path)
+
+        rows = voxelize_rows(rounds=2 if args.quick else 5)
+        report = dict(machine=dict(platform=platform.platform(), threads=args.threads, torch=torch.__version__),
+                      voxelize=rows)
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+        print_rows(rows)
+        print(f"\nwrote {args.json}")
+        return 0
     repeats = args.repeats or (2 if args.quick else 7)
     s = 4 if args.quick else 1  # shrink factor of the grids in quick mode
     g128 = (128 // s, 128 // s, 16)
@@ -384,11 +399,11 @@ def main(argv=None) -> int:
         report["w1_alternating"] = alternating
     if spconv is None and DEVICE.type == "cpu":
         report["spconv_skipped"] = SPCONV_ERROR
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, "w") as f:
         json.dump(report, f, indent=2)
     print_table(report)
-    print(f"\nwrote {args.out}")
+    print(f"\nwrote {args.json}")
     return 0
 
 

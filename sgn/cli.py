@@ -100,13 +100,20 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"(sgn {misplaced} {name} ...)", file=sys.stderr)
         return 2
     module_name, help_text = COMMANDS[name]
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    # sgn's own INFO lines; other libraries' only from WARNING on (matplotlib's font cache notice,
+    # say), everything with -v
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("sgn").setLevel(logging.DEBUG if verbose else logging.INFO)
     from sgn.malloc import keep_freed_memory
 
     keep_freed_memory()  # the CPU's memory-bound stages, 2-6x (sgn/malloc.py); SGN_CPU_MALLOC=system: off
     module = importlib.import_module(module_name)
-    sub = argparse.ArgumentParser(prog=f"sgn {name}", description=help_text)
+    sub = CommandParser(prog=f"sgn {name}", description=help_text)
     module.add_arguments(sub)
+    unknown = sub.unknown_option(rest[1:])
+    if unknown:
+        print(f"sgn {name}: error: {unknown}", file=sys.stderr)
+        return 2
     args = sub.parse_args(rest[1:])
     args.verbose = verbose
     try:
@@ -131,6 +138,56 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         print(f"sgn {name}: error: {user_message(exc)}", file=sys.stderr)
         return 1
+
+
+class CommandParser(argparse.ArgumentParser):
+    """A command's parser that knows its option strings, so that a misspelt option is one line
+    with the closest one ("did you mean"), found before argparse would report a required option
+    as missing or print its usage."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.option_names: list[str] = []
+        self.shown_options: list[str] = []  # the ones to suggest (not the hidden old spellings)
+        super().__init__(*args, **kwargs)  # adds -h / --help
+
+    def _record(self, action: argparse.Action) -> argparse.Action:
+        self.option_names.extend(action.option_strings)
+        if action.help != argparse.SUPPRESS:
+            self.shown_options.extend(action.option_strings)
+        return action
+
+    def add_argument(self, *args, **kwargs) -> argparse.Action:
+        return self._record(super().add_argument(*args, **kwargs))
+
+    def add_argument_group(self, *args, **kwargs):
+        return self._recording(super().add_argument_group(*args, **kwargs))
+
+    def add_mutually_exclusive_group(self, **kwargs):
+        return self._recording(super().add_mutually_exclusive_group(**kwargs))
+
+    def _recording(self, group):
+        add = group.add_argument
+        group.add_argument = lambda *args, **kwargs: self._record(add(*args, **kwargs))
+        return group
+
+    def unknown_option(self, argv: Sequence[str]) -> str | None:
+        """The error for the first ``--option`` of ``argv`` the command does not have (argparse's
+        unambiguous abbreviations count as known), or None."""
+        import difflib
+
+        for token in argv:
+            if token == "--":  # the rest are positional
+                return None
+            if not token.startswith("--"):
+                continue
+            option = token.split("=", 1)[0]
+            if option in self.option_names or (self.allow_abbrev and any(o.startswith(option)
+                                                                        for o in self.option_names)):
+                continue
+            close = difflib.get_close_matches(option, self.shown_options, n=1, cutoff=0.6)
+            hint = f"did you mean {close[0]}?" if close else f"{self.prog} --help lists the options"
+            return f"unknown option {option}; {hint}"
+        return None
 
 
 USER_ERRORS = (SGNUserError, OSError)

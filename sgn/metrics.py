@@ -106,6 +106,7 @@ def scores_from_confusion(cm: torch.Tensor | np.ndarray,
         "miou": miou,
         "per_class_iou": {names[c]: float(iou_c[c]) for c in range(1, K)},
         "counts": {"tp": tp, "fp": fp, "fn": fn, "valid_voxels": int(cm_np.sum())},
+        "confusion": cm_np.tolist(),  # [K][K] voxel counts, rows ground truth (sgn eval --plots draws it)
     }
 
 

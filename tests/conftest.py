@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import warnings
 from pathlib import Path
 
 import pytest
@@ -34,7 +35,7 @@ def exported(synthetic_root, tmp_path_factory) -> dict:
     """A few iterations of sgn_tiny on the synthetic data and its checkpoint exported with
     `sgn export`, once per session (an AOTInductor compile is a minute on 2 cores): ``cfg``,
     ``config`` (its file), ``ckpt``, ``pt2`` (the package), ``model`` (the eager model of the
-    checkpoint), ``report`` (what `sgn export` printed)."""
+    checkpoint), ``report`` (what `sgn export` printed), ``warnings`` (the ones it raised)."""
     from sgn.cli import main
     from sgn.engine.checkpoint import load_trained_model
     from sgn.engine.common import prepare_config
@@ -47,8 +48,9 @@ def exported(synthetic_root, tmp_path_factory) -> dict:
     config = write_config(cfg, tmp / "cfg.yaml")
     ckpt = tmp / "run" / "last.pth"
     report = io.StringIO()
-    with contextlib.redirect_stdout(report):
+    with contextlib.redirect_stdout(report), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         assert main(["export", "--config", str(config), "--checkpoint", str(ckpt), "--out", str(tmp / "m.pt2")]) == 0
     model = load_trained_model(cfg, ckpt, torch.device("cpu"))
     return {"cfg": cfg, "config": config, "ckpt": ckpt, "pt2": tmp / "m.pt2", "model": model, "tmp": tmp,
-            "report": report.getvalue()}
+            "report": report.getvalue(), "warnings": [str(w.message) for w in caught]}

@@ -5,7 +5,8 @@ and :func:`load_config`, the one reader of a config for every command and for
 The packaged files are read with ``importlib.resources``, so they are there in an installed
 wheel as in a checkout (where the top-level ``configs/`` links to this folder). Every
 ``--config`` takes a path or one of these names (``sgn_tiny``, with or without ``.yaml``);
-a path that exists wins over a name. Needs only PyYAML (and that only to load one).
+a path that exists wins over a name. Loading one needs PyYAML and the config table
+(``sgn.configs.schema``), which checks its keys and values.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def load_config(source: Mapping[str, Any] | str | os.PathLike, overrides: Iterab
     """The config dict of ``source``: a YAML file's path, a packaged config's name, or a
     mapping (copied); ``overrides`` are ``KEY=VALUE`` strings (dotted keys, YAML values)
     applied in order. A file's config gets its stem as ``name`` when it sets none. Errors
-    (not UTF-8, bad YAML, not a mapping, a bad override) are ``SGNUserError`` naming the file."""
+    (not UTF-8, bad YAML, not a mapping, unknown keys and bad values of the config table, a bad
+    override) are ``SGNUserError`` naming the file."""
     import yaml
 
     if isinstance(source, Mapping):
@@ -105,10 +107,16 @@ def load_config(source: Mapping[str, Any] | str | os.PathLike, overrides: Iterab
             raise SGNUserError(f"config {path} must be a mapping at the top level")
     source = "config" if path is None else f"config {path}"
     check_sections(cfg, source)
+    if path is not None:  # a file's keys and values: errors name the file, not its name: field
+        from sgn.configs.schema import validate_config
+
+        validate_config(cfg, source)
     for item in overrides:
         set_key(cfg, *parse_override(item))
     if overrides:
         check_sections(cfg, f"{source} after --set")
+        if path is not None:
+            validate_config(cfg, f"{source} after --set")
     if path is not None:
         cfg.setdefault("name", path.stem)
     return cfg

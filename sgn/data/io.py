@@ -26,6 +26,11 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def file_mode() -> int:
+    """The mode a new file gets under this process's umask (0644 under the usual 022)."""
+    return 0o666 & ~_UMASK
+
+
 # --------------------------------------------------------------------------- helpers
 def _require(path: PathLike) -> Path:
     p = Path(path)
@@ -84,7 +89,7 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
         raise _named(exc, path) from None
     os.close(fd)
     tmp_path = Path(tmp)
-    os.chmod(tmp_path, 0o666 & ~_UMASK)
+    os.chmod(tmp_path, file_mode())
     try:
         yield tmp_path
         _fsync(tmp_path)

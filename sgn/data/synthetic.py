@@ -68,7 +68,7 @@ TEXTURE_FREQ = {40: 8.0, 44: 8.0, 48: 4.0, 72: 6.0, 49: 6.0, 70: 5.0, 50: 2.0, 5
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """Geometry of a synthetic dataset; ``small`` / ``full`` presets in :data:`PRESETS`."""
+    """Geometry (and classes) of a synthetic dataset; the presets are :data:`PRESETS`."""
 
     grid_size: tuple[int, int, int] = (128, 128, 16)
     voxel_size: float = 0.4
@@ -83,6 +83,9 @@ class SyntheticConfig:
     lidar_beams: int = 32
     lidar_azimuths: int = 720
     lidar_offsets: tuple[int, ...] = (0, 6, 12, 20, -6)  # frames the simulated lidar sweeps from
+    # the raw classes (RAW's names) the scenes hold; () = all of them. Boxes of the others are
+    # left out (a tree without "trunk" is its crown alone), so the scenes hold those classes only.
+    classes: tuple[str, ...] = ()
 
 
 PRESETS: dict[str, SyntheticConfig] = {
@@ -91,6 +94,14 @@ PRESETS: dict[str, SyntheticConfig] = {
                             focal=111.2, lidar_beams=24, lidar_azimuths=360),
     "full": SyntheticConfig(grid_size=(256, 256, 32), voxel_size=0.2, image_hw=(376, 1241), crop_hw=(370, 1220),
                             focal=718.856, principal=(607.1928, 185.2157), lidar_beams=64, lidar_azimuths=1440),
+    # `sgn demo`'s: the tiny grid (0.8 m voxels, a fast model) seen in larger images (the 8x26
+    # feature map of the encoder's stride 16 tells the classes apart where 4x12 could not), and
+    # the classes of the street that a 0.8 m grid resolves: no poles, signs, people, bicycles,
+    # trucks or other-ground patches (a metre or less across, or rare), no ignore-class objects.
+    "demo": SyntheticConfig(grid_size=(64, 64, 8), voxel_size=0.8, image_hw=(128, 416), crop_hw=(128, 416),
+                            focal=241.02, lidar_beams=24, lidar_azimuths=360,
+                            classes=("road", "parking", "sidewalk", "terrain", "building", "fence", "vegetation",
+                                     "trunk", "car")),
 }
 
 
@@ -164,13 +175,17 @@ class Scene:
 
 
 class _Builder:
-    def __init__(self, rng: np.random.Generator) -> None:
+    def __init__(self, rng: np.random.Generator, keep: frozenset[int] | None = None) -> None:
         self.rng = rng
+        self.keep = keep  # raw ids whose boxes are kept (None: all)
         self.boxes: list[tuple] = []
 
     def add(self, lo, hi, raw: int, vel=(0.0, 0.0, 0.0), jitter: float = 0.08) -> None:
         base = np.asarray(SCENE_COLORS[raw], dtype=np.float64)
+        # drawn for a box left out too, so that the boxes kept are those of the scene of every class
         col = np.clip(base * (1 + self.rng.uniform(-jitter, jitter, 3)), 0, 255)
+        if self.keep is not None and raw not in self.keep:
+            return
         self.boxes.append((np.asarray(lo, float), np.asarray(hi, float), raw, col, TEXTURE_FREQ.get(raw, 4.0), np.asarray(vel, float)))
 
     def scene(self) -> Scene:
@@ -178,9 +193,33 @@ class _Builder:
         return Scene(np.stack(lo), np.stack(hi), np.array(raw, np.int64), np.stack(col), np.array(freq), np.stack(vel))
 
 
-def make_scene(x_min: float, x_max: float, rng: np.random.Generator, speed: float = 1.0) -> Scene:
-    """A straight street along world x between ``x_min`` and ``x_max``."""
-    b = _Builder(rng)
+def scene_raw_ids(classes: Sequence[str] = ()) -> frozenset[int] | None:
+    """The raw ids of ``classes`` (RAW's names; "car" includes the moving cars); None for ``()`` (all)."""
+    if not classes:
+        return None
+    unknown = sorted(set(classes) - set(RAW))
+    if unknown:
+        raise InputError(f"unknown synthetic scene classes {unknown}: choose from {', '.join(RAW)}")
+    ids = {RAW[c] for c in classes}
+    if RAW["car"] in ids:
+        ids.add(RAW["moving-car"])
+    return frozenset(ids)
+
+
+def scene_classes(preset: str | SyntheticConfig) -> list[str]:
+    """The training classes (SemanticKITTI names, in class order) the scenes of ``preset`` hold:
+    those of its raw classes that the learning map does not send to empty or ignore."""
+    cfg = PRESETS[preset] if isinstance(preset, str) else preset
+    lut = SEMANTIC_KITTI.learning_lut()
+    ids = {int(lut[r]) for r in (scene_raw_ids(cfg.classes) or RAW.values())} - {0, 255}
+    return [SEMANTIC_KITTI.names[i] for i in sorted(ids)]
+
+
+def make_scene(x_min: float, x_max: float, rng: np.random.Generator, speed: float = 1.0,
+               classes: Sequence[str] = ()) -> Scene:
+    """A straight street along world x between ``x_min`` and ``x_max``; ``classes``: the raw
+    classes it holds (``()``: all; the layout is the same, the other boxes are left out)."""
+    b = _Builder(rng, scene_raw_ids(classes))
     g = GROUND_Z
     bottom = g - 1.0
     road_r = -rng.uniform(1.9, 2.6)
@@ -522,7 +561,7 @@ def generate_sequence(
     calib = make_calib(cfg)
     Tr = calib["Tr"]
     traj = make_trajectory(num_frames, cfg.speed, rng)
-    scene = make_scene(-40.0, cfg.speed * num_frames + 90.0, rng, cfg.speed)
+    scene = make_scene(-40.0, cfg.speed * num_frames + 90.0, rng, cfg.speed, cfg.classes)
     lidar = np.stack([np.linalg.inv(traj[0]) @ traj[f] for f in range(num_frames)])  # relative to frame 0
     io.write_calib(sdir / "calib.txt", calib)
     io.write_poses(sdir / "poses.txt", camera_poses_from_lidar(lidar, Tr))
@@ -700,7 +739,7 @@ def make_synthetic_dataset(
         raise InputError(f"frames must be >= 1, got {frames}")
     out = Path(out)
     base = out / "dataset"
-    params = _plain(asdict(cfg))
+    params = _plain({k: v for k, v in asdict(cfg).items() if k != "classes" or v})  # older files have no classes
     meta_path = out / "synthetic.yaml"
     old_meta = _read_meta(meta_path)
     same_geometry = old_meta.get("params") == params

@@ -25,6 +25,7 @@ The numpy RNG state is stored as a tensor, so our checkpoints hold no numpy obje
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import random
@@ -45,7 +46,8 @@ VERSION = 1
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "model_state", "load_model_weights",
            "rng_state", "set_rng_state", "check_checkpoint_fits", "load_trained_model", "load_predictor", "Predictor",
-           "add_model_arguments", "predictor_from_args"]
+           "add_model_arguments", "add_package_arguments", "check_model_options", "predictor_from_args",
+           "load_package"]
 
 # batch -> outputs ("ssc_logits" [B, K, X, Y, Z] at least), in inference mode
 Predictor = Callable[[Mapping[str, Any]], Mapping[str, torch.Tensor]]
@@ -142,7 +144,13 @@ class UnusableCheckpoint(InputError, CheckpointError):
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """:func:`load_checkpoint` on the CPU for a command: an unreadable file is the user's error."""
+    """:func:`load_checkpoint` on the CPU for a command: an unreadable file is the user's error,
+    and a model package given where a checkpoint goes says so (whatever its name)."""
+    from sgn.engine.packages import is_package
+
+    if is_package(path):
+        raise UnusableCheckpoint(f"{path} is a model package from `sgn export`, not a checkpoint: "
+                                 f"{PACKAGE_INSTEAD}")
     try:
         return load_checkpoint(path, map_location="cpu")
     except CheckpointError as exc:
@@ -187,23 +195,24 @@ def load_trained_model(cfg: Mapping[str, Any], checkpoint: str | os.PathLike, de
     return model.to(device).eval()
 
 
+# what to do with a package given where a checkpoint goes (eval / predict; export says its own)
+PACKAGE_INSTEAD = "give it with --model"
+
+
 def load_predictor(cfg: Mapping[str, Any], model_file: str | os.PathLike, device: torch.device,
-                   compile: bool = False) -> Predictor:
+                   compile: bool = False, sha256: str | None = None) -> Predictor:
     """The predictor (see the module docstring) of a model file for ``cfg`` on ``device``: a
     checkpoint (``build_model(cfg)`` with its weights; ``compile``: through
     :func:`sgn.models.export.compile_model`) or an AOTInductor package (``.pt2``, from ``sgn
-    export``: checked against this torch and ``cfg``'s geometry, each batch checked before it runs)."""
+    export``: a whole archive, checked against this torch and ``cfg``'s geometry, each batch
+    checked before it runs). A package is native code (:mod:`sgn.engine.packages`): loading one
+    logs a warning saying so, unless ``sha256`` pins it (any other file is refused unloaded)."""
     if str(model_file).endswith(".pt2"):
-        from sgn.models.export import ExportError, PackagedModel
-
         if compile:
             raise InputError(f"{model_file} is compiled already: --compile is for checkpoints")
-        try:
-            package = PackagedModel(model_file, device)
-            package.check_config(cfg)
-        except ExportError as exc:
-            raise InputError(str(exc)) from None
-        return package
+        return load_package(cfg, model_file, device, sha256)
+    if sha256 is not None:
+        raise InputError("--model-sha256 pins a model package (--model FILE.pt2), not a checkpoint")
     model = load_trained_model(cfg, model_file, device)
     if compile:
         from sgn.models.export import compile_model
@@ -212,21 +221,89 @@ def load_predictor(cfg: Mapping[str, Any], model_file: str | os.PathLike, device
     return model
 
 
+def load_package(cfg: Mapping[str, Any], path: str | os.PathLike, device: torch.device,
+                 sha256: str | None = None) -> Predictor:
+    """:class:`sgn.models.export.PackagedModel` of ``path`` for ``cfg``, after the checks of
+    :func:`sgn.engine.packages.check_package_file`; pinned to ``sha256``, what loads is a private
+    copy hashed as it was copied (see :func:`load_predictor`)."""
+    import tempfile
+
+    from sgn.engine.packages import NATIVE_CODE, check_package_file, pinned_copy
+    from sgn.models.export import ExportError, PackagedModel
+
+    path = Path(path)
+    with tempfile.TemporaryDirectory(prefix="sgn-package-") as private:
+        if sha256 is None:
+            log.warning("loading %s: %s", path, NATIVE_CODE)
+            source = path
+        else:
+            source = pinned_copy(path, sha256, private)
+            log.info("%s: SHA-256 %s as pinned", path, sha256)
+        check_package_file(source)
+        try:
+            with _without_outdated_package_note():
+                package = PackagedModel(source, device)
+            package.path = path  # errors name the file the user gave, not the private copy
+            package.check_config(cfg)
+        except ExportError as exc:
+            raise InputError(str(exc).replace(str(source), str(path))) from None
+    return package
+
+
+class _OutdatedPackageNote(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "outdated pt2" not in record.getMessage()
+
+
+@contextlib.contextmanager
+def _without_outdated_package_note():
+    """torch's package loader logs "Loading outdated pt2 file" for any package it cannot load,
+    before it tries an older format; the error that follows says what is wrong."""
+    logger = logging.getLogger("torch._inductor.package.package")
+    note = _OutdatedPackageNote()
+    logger.addFilter(note)
+    try:
+        yield
+    finally:
+        logger.removeFilter(note)
+
+
 def add_model_arguments(parser) -> None:
-    """``--checkpoint`` or ``--model`` (one of them) and ``--compile``: the model a command predicts with."""
+    """``--checkpoint`` or ``--model`` (one of them), ``--model-sha256`` and ``--compile``: the
+    model a command predicts with."""
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", default=None, help="model checkpoint (.pth)")
-    which.add_argument("--model", default=None, metavar="FILE.pt2",
-                       help="a model package from `sgn export` (instead of --checkpoint)")
+    add_package_arguments(which, parser)
     parser.add_argument("--compile", action="store_true",
                         help="run the checkpoint's model through torch.compile (dynamic sizes: one compile)")
 
 
-def predictor_from_args(cfg: Mapping[str, Any], args, device: torch.device) -> Predictor:
-    """The predictor of ``--checkpoint`` / ``--model`` / ``--compile``."""
-    if args.model is not None and not str(args.model).endswith(".pt2"):
-        raise InputError(f"--model takes a package from `sgn export` (.pt2), got {args.model} "
+def add_package_arguments(group, parser) -> None:
+    """``--model FILE.pt2`` (into ``group``) and ``--model-sha256`` (into ``parser``)."""
+    group.add_argument("--model", default=None, metavar="FILE.pt2",
+                       help="a model package from `sgn export` (instead of --checkpoint); native code that runs "
+                            "in this process: load only packages you trust")
+    parser.add_argument("--model-sha256", default=None, metavar="SHA256",
+                        help="refuse a --model package whose SHA-256 is not this (as `sgn export` printed it, or "
+                             "its .sha256 file)")
+
+
+def check_model_options(checkpoint: str | None, model: str | None, model_sha256: str | None = None) -> str | None:
+    """The one rule of ``--checkpoint`` / ``--model`` / ``--model-sha256`` for eval and predict:
+    a package goes to --model, a checkpoint to --checkpoint; returns the pinned digest."""
+    from sgn.engine.packages import parse_sha256
+
+    if model is not None and not str(model).endswith(".pt2"):
+        raise InputError(f"--model takes a package from `sgn export` (.pt2), got {model} "
                          "(a checkpoint goes to --checkpoint)")
-    if args.checkpoint is not None and str(args.checkpoint).endswith(".pt2"):
-        raise InputError(f"{args.checkpoint} is a model package: give it with --model")
-    return load_predictor(cfg, args.model or args.checkpoint, device, compile=args.compile)
+    if checkpoint is not None and str(checkpoint).endswith(".pt2"):
+        raise InputError(f"{checkpoint} is a model package: {PACKAGE_INSTEAD}")
+    if model_sha256 is not None and model is None:
+        raise InputError("--model-sha256 pins a model package: give the package with --model")
+    return parse_sha256(model_sha256) if model_sha256 is not None else None
+
+
+def predictor_from_args(cfg: Mapping[str, Any], args, device: torch.device) -> Predictor:
+    """The predictor of ``--checkpoint`` / ``--model`` (``--model-sha256``) / ``--compile``."""
+    sha256 = check_model_options(args.checkpoint, args.model, args.model_sha256)
+    return load_predictor(cfg, args.model or args.checkpoint, device, compile=args.compile, sha256=sha256)

@@ -19,17 +19,18 @@ from sgn.errors import SGNUserError
 # ----------------------------------------------------------------------------- configs
 
 def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
-                   sections: Sequence[str] = ("data", "model"), root_required: bool = True) -> dict[str, Any]:
+                   sections: Sequence[str] = ("data", "model"), root_required: bool = True,
+                   source: str | None = None) -> dict[str, Any]:
     """Copy of ``cfg`` with ``--data-root`` applied, checked against the config table (unknown
     keys and bad values first, so that a misspelt section is named before what it lacks), for
     the required keys of ``sections``, for the class count and (``root_required``) for the data
-    root."""
+    root. ``source`` names the config in the errors (default: ``config <its name>``)."""
     from sgn.configs.schema import require_keys, validate_config
 
     cfg = copy.deepcopy(cfg)
     if data_root is not None:
         set_key(cfg, "data.root", str(data_root))
-    source = f"config {cfg.get('name', '')}".strip()
+    source = source or f"config {cfg.get('name', '')}".strip()
     validate_config(cfg, source=source)
     require_keys(cfg, sections, source=source)
     table = class_table(cfg["data"]["dataset"])
@@ -44,6 +45,16 @@ def prepare_config(cfg: dict[str, Any], data_root: str | None = None,
     if root_required and not root.exists():
         raise FileNotFoundError(f"data root not found: {root} (set data.root or pass --data-root)")
     return cfg
+
+
+def command_config(name_or_path: str, overrides: Sequence[str] = (), data_root: str | None = None,
+                   sections: Sequence[str] = ("data", "model"), root_required: bool = True) -> dict[str, Any]:
+    """A command's ``--config`` (a path or a packaged name) with its ``--set`` overrides, through
+    :func:`prepare_config`; every error names the config's file (not its ``name:`` field)."""
+    from sgn.configs import load_config, resolve_config
+
+    cfg = load_config(name_or_path, overrides)
+    return prepare_config(cfg, data_root, sections, root_required, source=f"config {resolve_config(name_or_path)}")
 
 
 # ------------------------------------------------------------------------ class tables
@@ -96,6 +107,12 @@ def read_volume(path: str | os.PathLike, table, grid_size: Sequence[int] | None 
     from sgn.data.labels import remap_labels
 
     path = Path(path)
+    if path.is_dir():
+        held = sorted(q for q in path.iterdir() if q.suffix in (".label", ".npy"))
+        what = (f"it holds {len(held)} .label / .npy files: give them, e.g. {held[0]}," if held else
+                "and it holds no .label or .npy file: give volume files,")
+        raise SGNUserError(f"{path} is a folder, not a volume ({what} or render a folder of them as a video "
+                           "with --video OUT.webm)")
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     if path.suffix == ".npy":
@@ -166,8 +183,11 @@ def known_grids() -> dict[tuple[int, ...], str]:
     for name in packaged_configs():
         grid = tuple(int(g) for g in load_config(name)["data"]["grid_size"])
         out.setdefault(grid, []).append(name)
+    presets: dict[tuple[int, ...], list[str]] = {}
     for name, preset in PRESETS.items():
-        out.setdefault(tuple(preset.grid_size), []).append(f"make-synthetic --preset {name}")
+        presets.setdefault(tuple(preset.grid_size), []).append(name)
+    for grid, names in presets.items():
+        out.setdefault(grid, []).append(f"make-synthetic --preset {' or '.join(names)}")
     return {g: ", ".join(names[:3]) for g, names in out.items()}
 
 

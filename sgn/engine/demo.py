@@ -1,12 +1,20 @@
 """``sgn demo``: the whole pipeline on synthetic data, on a CPU, in a few minutes.
 
 1. writes a small synthetic dataset in the SemanticKITTI layout (train sequence 00,
-   held-out validation sequence 08, different scenes);
-2. trains the packaged ``sgn_tiny`` config on it with a progress bar;
-3. evaluates the trained model on the held-out frames and prints the metric table;
+   held-out validation sequence 08, different scenes; the ``demo`` preset: the 9 classes of
+   a street that its 0.8 m grid resolves, ``sgn.data.synthetic.PRESETS``);
+2. trains the packaged ``sgn_tiny`` config on it (its geometry the data's, the CE class
+   weights from the training labels) with a progress bar and its learning curves
+   (``work_dir/curves.png``, refreshed as it trains, a validation every 10 epochs);
+3. evaluates the trained model on the held-out frames and prints the metric table, with
+   the mIoU over the classes the scenes hold; ``plots/`` gets the per-class IoU and the
+   confusion matrix;
 4. writes benchmark ``.label`` predictions for them and a render of one scene next
    to its ground truth;
 5. says where everything is and which ``sgn`` commands repeat each step.
+
+It runs with 2 intra-op threads (``--threads``), whatever the machine: the metrics' last
+digits depend on the thread count and on the CPU's kernels, not on anything else (README).
 
 ``--dataset nyuv2`` does the same indoors: synthetic rooms in the NYUv2 SSC layout (NYUtrain,
 held-out NYUtest), their 1:4 label cache, and the packaged ``sgn_tiny_nyuv2``.
@@ -32,16 +40,19 @@ DEFAULT_CONFIG = "sgn_tiny"  # a packaged config (sgn/configs/sgn_tiny.yaml)
 
 # (preset, train frames, val frames, epochs): 5 frames per labelled keyframe.
 BUDGETS: dict[str, tuple[str, int, int, int]] = {
-    "default": ("small", 60, 20, 15),   # 12 train / 4 held-out keyframes, 180 iterations
+    "default": ("demo", 60, 40, 40),    # 12 train / 8 held-out keyframes, 480 iterations
     "quick": ("tiny", 10, 5, 2),        # 2 / 1 keyframes, 4 iterations (tests, smoke runs)
 }
-# Training settings of the demo (override the config's train section). At 180 iterations
-# lr 5e-3 beat 1e-3 and 3e-3 on the held-out frames (IoU 65.5 / mIoU 9.7 vs 51.3 / 1.7 and
-# 64.8 / 5.1); 1e-2 was unstable when overfitting two frames.
-DEMO_TRAIN = {"batch_size": 1, "lr": 5.0e-3, "warmup_iters": 10, "val_every": 0, "num_workers": 0}
+# Training settings of the demo (override the config's train section); the CE class weights come
+# from the training labels (`sgn class-weights`' rule). On the demo preset at 240 iterations
+# (9 scene classes, 51.2 m) weights from the data gave mIoU 23.8 % against 19.8 % with the
+# SemanticKITTI table's, and 480 iterations 40.0 %; lr 5e-3 beat 1e-3 and 3e-3 at 180 iterations
+# on the earlier small preset. A validation every 10 epochs draws the curves' IoU / mIoU.
+DEMO_TRAIN = {"batch_size": 1, "lr": 5.0e-3, "warmup_iters": 10, "val_every": 10, "num_workers": 0}
+DEMO_THREADS = 2  # intra-op threads: the digits depend on the count (README, "Results"), so it is fixed
 # NYUv2: (preset, train rooms, held-out rooms, epochs); lr 2e-3 (not tuned)
 NYU_BUDGETS: dict[str, tuple[str, int, int, int]] = {"default": ("small", 60, 12, 4), "quick": ("tiny", 2, 1, 1)}
-NYU_DEMO_TRAIN = {**DEMO_TRAIN, "lr": 2.0e-3}
+NYU_DEMO_TRAIN = {**DEMO_TRAIN, "lr": 2.0e-3, "val_every": 0}
 NYU_CONFIG = "sgn_tiny_nyuv2"
 
 
@@ -80,10 +91,23 @@ def make_data(root: Path, preset: str, train_frames: int, val_frames: int, seed:
 
 def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path | None = None,
          epochs: int | None = None, device: str = "cpu", seed: int = 0, dataset: str = "semantickitti",
-         progress: bool = True) -> dict[str, Any]:
-    """Run the demo into ``out`` (``dataset``: ``semantickitti`` or ``nyuv2``); returns paths and metrics.
+         progress: bool = True, threads: int = DEMO_THREADS) -> dict[str, Any]:
+    """Run the demo into ``out`` (``dataset``: ``semantickitti`` or ``nyuv2``) with ``threads``
+    intra-op threads (restored after it); returns paths and metrics.
 
     The config it writes names its data by absolute path, so its commands work from any folder."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _demo(out, quick, config, epochs, device, seed, dataset, progress)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _demo(out: str | Path, quick: bool, config: str | Path | None, epochs: int | None, device: str, seed: int,
+          dataset: str, progress: bool) -> dict[str, Any]:
     from sgn.data import build_dataset, synthetic_data_config
     from sgn.configs import load_config
     from sgn.engine.common import prepare_config
@@ -93,6 +117,8 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     from sgn.engine.evaluate import write_metrics
     from sgn.engine.inference import evaluate_model
     from sgn.engine.predict import prediction_path, predict_split
+    from sgn.data.synthetic import scene_classes
+    from sgn.engine.plots import CURVES, plot_evaluation
     from sgn.engine.train import train
     from sgn.metrics import format_table
 
@@ -135,6 +161,9 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
         cfg["data"]["splits"] = {"train": ["00"], "val": ["08"]}
     cfg.setdefault("train", {}).update(NYU_DEMO_TRAIN if nyu else DEMO_TRAIN, epochs=int(epochs or default_epochs),
                                        seed=seed)
+    scene = [] if nyu else scene_classes(preset)
+    if not nyu:
+        cfg.setdefault("model", {})["class_weights"] = training_class_weights(cfg["data"])
     cfg = prepare_config(cfg, sections=("data", "model", "train"))
     work_dir = out / "work_dir"
     config_file = out / f"{cfg['name']}.yaml"
@@ -147,7 +176,10 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
 
         shutil.rmtree(work_dir)
         replaced = f"; the previous demo run in {work_dir} was replaced"
-    print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs{replaced})")
+    import torch
+
+    print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs, {torch.get_num_threads()} "
+          f"threads{replaced}); learning curves in {work_dir / CURVES}")
     t1 = time.time()
     log_file = work_dir / "log.jsonl"
     summary = train(cfg, work_dir, device=device, progress=progress)
@@ -161,14 +193,21 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     val_set = build_dataset(cfg["data"], split)
     model = load_predictor(cfg, checkpoint, info.device)
     metrics = evaluate_model(model, cfg, val_set, info, progress=progress)
+    if scene:
+        metrics["scene_classes"] = scene
+        metrics["scene_miou"] = {k: scene_miou(r, scene) for k, r in metrics["ranges"].items()}
     sequences = sorted({seq for seq, _ in val_set.samples})
     metrics_file = write_metrics(out / "metrics.json", metrics, split=split, sequences=sequences,
                                  checkpoint=str(checkpoint), config=str(config_file))
     table = format_table(metrics, title=f"{cfg['name']}: held-out synthetic frames, {len(val_set)} samples")
     print(table)
+    if scene:
+        print(f"mIoU over the {len(scene)} classes of the synthetic scenes ({', '.join(scene)}): "
+              + "  ".join(f"{k} m {100 * v:.2f}" for k, v in metrics["scene_miou"].items()))
     summary_file = out / "metrics.md"
     write_text_atomic(summary_file, metrics_markdown(metrics, cfg["name"], summary["global_iter"], len(val_set),
                                                      time.time() - t0))
+    plots = plot_evaluation(metrics, out / "plots", f"{cfg['name']}, held-out frames", scene or None)
 
     print("[4/4] writing predictions and a render")
     pred_dir = out / "predictions"
@@ -182,13 +221,15 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
     print(f"  data          {data_root}")
     print(f"  config        {config_file}")
     print(f"  checkpoint    {checkpoint}")
-    print(f"  training log  {log_file}")
+    print(f"  training log  {log_file}  (as learning curves: {work_dir / CURVES})")
     print(f"  metrics       {metrics_file}  (the table as markdown: {summary_file})")
+    print(f"  plots         {plots[0]}, {plots[1]}")
     print(f"  predictions   {pred_dir / 'sequences'}  (e.g. {prediction_path(pred_dir, seq, fid)})")
     print(f"  render        {render}  (prediction above, ground truth below)")
     print("repeat a step (from any folder):")
     q = shlex.quote
-    print(f"  sgn eval --config {q(str(config_file))} --checkpoint {q(str(checkpoint))} --split {split}")
+    print(f"  sgn eval --config {q(str(config_file))} --checkpoint {q(str(checkpoint))} --split {split} "
+          f"--plots {q(str(out / 'plots'))}")
     print(f"  sgn eval --predictions {q(str(pred_dir))} --config {q(str(config_file))} --split {split}")
     print(f"  sgn render {q(str(prediction_path(pred_dir, seq, fid)))} --config {q(str(config_file))} --out scene.png")
     if not nyu:
@@ -201,12 +242,31 @@ def demo(out: str | Path = "demo_out", quick: bool = False, config: str | Path |
           f"--out {q(str(out / 'predictions_pt2'))}")
     return {"metrics": metrics, "table": table, "seconds": total, "train_seconds": t_train,
             "iterations": summary["global_iter"], "checkpoint": checkpoint, "metrics_file": metrics_file,
-            "predictions": pred_dir, "render": render, "config": config_file, "data_root": data_root}
+            "predictions": pred_dir, "render": render, "config": config_file, "data_root": data_root,
+            "curves": work_dir / CURVES, "plots": plots}
+
+
+def training_class_weights(data_cfg: Mapping[str, Any]) -> list[float]:
+    """CE weights from the voxel counts of the train split's labels, as `sgn class-weights`
+    derives them (a class without voxels: the rarest present's weight)."""
+    from sgn.data.classes import class_weights_from_frequencies
+    from sgn.data.commands.class_weights import class_frequencies
+
+    counts = class_frequencies(data_cfg, "train", progress=False)
+    weights = class_weights_from_frequencies(counts)
+    weights[counts == 0] = weights[counts > 0].max()
+    return [float(w) for w in weights]
+
+
+def scene_miou(scores: Mapping[str, Any], classes: list[str]) -> float:
+    """The mean IoU over ``classes`` (the ones the synthetic scenes hold) of one range's scores."""
+    return float(sum(scores["per_class_iou"][c] for c in classes) / len(classes))
 
 
 def metrics_markdown(metrics: Mapping[str, Any], name: str, iterations: int, samples: int, seconds: float) -> str:
-    """The demo's headline metrics (completion IoU / precision / recall and mIoU per range, in %)
-    as a markdown table, with the run it comes from: what the docs quote."""
+    """The demo's headline metrics (completion IoU / precision / recall and mIoU per range, in %;
+    with ``scene_classes`` in ``metrics`` also the mIoU over those and their IoUs) as a markdown
+    table, with the run it comes from: what the docs quote."""
     import torch
 
     import sgn
@@ -217,6 +277,12 @@ def metrics_markdown(metrics: Mapping[str, Any], name: str, iterations: int, sam
     rows = [[""] + [f"{k} m" if k.replace(".", "", 1).isdigit() else k for k in keys]]
     for label, field in (("IoU", "iou"), ("precision", "precision"), ("recall", "recall"), ("mIoU", "miou")):
         rows.append([label] + [f"{100 * ranges[k][field]:.2f}" for k in keys])
+    scene = metrics.get("scene_classes")
+    if scene:  # the mean over the classes the scenes hold, then each of them
+        rows[-1][0] = f"mIoU, {len(next(iter(ranges.values()))['per_class_iou'])} classes"
+        rows.append([f"**mIoU, the {len(scene)} scene classes**"]
+                    + [f"**{100 * metrics['scene_miou'][k]:.2f}**" for k in keys])
+        rows += [[c] + [f"{100 * ranges[k]['per_class_iou'][c]:.2f}" for k in keys] for c in scene]
     head = (f"`sgn demo`: {name}, {iterations} iterations, {samples} held-out samples, "
             f"{seconds / 60:.1f} min to make the data, train and evaluate (sgn {sgn.__version__}, torch {torch.__version__})")
     return head + "\n\n" + markdown_table(rows) + "\n"
@@ -243,9 +309,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo_out", help="folder for everything the demo writes (default demo_out)")
     parser.add_argument("--quick", action="store_true", help="a much smaller run (seconds; for smoke tests)")
     parser.add_argument("--config", default=None, help=f"model config, a path or a packaged name (default {DEFAULT_CONFIG})")
-    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: 15, quick: 2)")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: 40, quick: 2)")
     add_device(parser, "cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=DEMO_THREADS,
+                        help=f"intra-op threads (default {DEMO_THREADS}; the metrics' last digits depend on it)")
     parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "nyuv2"],
                         help="nyuv2: synthetic indoor rooms and sgn_tiny_nyuv2 (default: driving scenes, sgn_tiny)")
     add_no_progress(parser)
@@ -254,6 +322,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.epochs is not None and args.epochs < 1:
         raise SGNUserError("--epochs must be at least 1")
+    if args.threads < 1:
+        raise SGNUserError(f"--threads must be at least 1, got {args.threads}")
     demo(args.out, quick=args.quick, config=args.config, epochs=args.epochs, device=args.device, seed=args.seed,
-         dataset=args.dataset, progress=not args.no_progress)
+         dataset=args.dataset, progress=not args.no_progress, threads=args.threads)
     return 0

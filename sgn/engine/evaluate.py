@@ -7,8 +7,9 @@ With ``--predictions P`` no model runs: ``P/sequences/XX/predictions/NNNNNN.labe
 every ground-truth frame of the split and mapped back through the learning map, as
 the official SemanticKITTI evaluation does. Both print the per-class table at the
 12.8 / 25.6 / 51.2 m ranges and write JSON with ``iou``, ``precision``, ``recall``,
-``miou`` and ``per_class_iou`` (fractions, 51.2 m) at the top level and every range
-under ``ranges``.
+``miou``, ``per_class_iou`` (fractions, 51.2 m) and ``confusion`` (voxel counts) at the top
+level and every range under ``ranges``; ``--plots DIR`` draws the per-class IoU and the
+confusion matrix (:mod:`sgn.engine.plots`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from sgn.engine.checkpoint import load_predictor
+from sgn.engine.checkpoint import add_package_arguments, check_model_options, load_predictor
 from sgn.engine.inference import eval_ranges, evaluate_model
 from sgn.errors import SGNUserError
 from sgn.metrics import SSCMetric, format_table
@@ -90,8 +91,7 @@ def write_metrics(path: str | Path, metrics: Mapping[str, Any], **info: Any) -> 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, help="YAML config (needed with --checkpoint)")
     parser.add_argument("--checkpoint", default=None, help="model checkpoint to evaluate")
-    parser.add_argument("--model", default=None, metavar="FILE.pt2",
-                        help="a model package from `sgn export` to evaluate (instead of --checkpoint)")
+    add_package_arguments(parser, parser)
     parser.add_argument("--predictions", default=None, metavar="P",
                         help="evaluate P/sequences/XX/predictions/NNNNNN.label instead of a model")
     add_data_root(parser)
@@ -99,6 +99,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="dataset layout for --predictions without --config")
     parser.add_argument("--split", default="val", help="split to evaluate (default: val)")
     add_json(parser, "the metrics")
+    parser.add_argument("--plots", default=None, metavar="DIR",
+                        help="also write DIR/per_class_iou.png (a bar per class and range) and DIR/confusion.png "
+                             "(the confusion matrix of the largest range)")
     add_alias(parser, "--out", "--json", "json")
     add_device(parser, "auto")
     parser.add_argument("--batch-size", type=int, default=1)
@@ -109,8 +112,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sgn.configs import load_config
-    from sgn.engine.common import prepare_config
+    from sgn.engine.common import command_config
     from sgn.engine.distributed import cleanup_distributed, init_distributed
 
     from sgn.data.io import check_output_path
@@ -119,14 +121,17 @@ def run(args: argparse.Namespace) -> int:
     if len(given) != 1:
         raise SGNUserError("give one of --checkpoint or --model (with --config), or --predictions")
     model_file = args.checkpoint or args.model
+    sha256 = check_model_options(args.checkpoint, args.model, args.model_sha256)
     if args.batch_size < 1:
         raise SGNUserError(f"--batch-size must be at least 1, got {args.batch_size}")
     check_num_workers(args.num_workers)
     if args.json:
         check_output_path(args.json)
+    if args.plots:
+        check_output_path(args.plots, folder=True)
     if args.predictions is not None:
         if args.config:
-            cfg = prepare_config(load_config(args.config, args.overrides), args.data_root, sections=("data",))
+            cfg = command_config(args.config, args.overrides, args.data_root, sections=("data",))
             data_cfg = cfg["data"]
         else:
             if args.data_root is None:
@@ -141,12 +146,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         if not args.config:
             raise SGNUserError(f"--{given[0]} needs --config")
-        cfg = prepare_config(load_config(args.config, args.overrides), args.data_root)
+        cfg = command_config(args.config, args.overrides, args.data_root)
         from sgn.data import build_dataset
 
         info = init_distributed(args.device)
         try:
-            model = load_predictor(cfg, model_file, info.device)
+            model = load_predictor(cfg, model_file, info.device, sha256=sha256)
             dataset = build_dataset(cfg["data"], args.split)
             metrics = evaluate_model(model, cfg, dataset, info, progress=not args.no_progress,
                                      num_workers=args.num_workers, batch_size=args.batch_size)
@@ -160,4 +165,9 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             path = write_metrics(args.json, metrics, split=args.split, **source)
             print(f"wrote {path}")
+        if args.plots:
+            from sgn.engine.plots import plot_evaluation
+
+            for path in plot_evaluation(metrics, args.plots, title):
+                print(f"wrote {path}")
     return 0

@@ -6,7 +6,9 @@ One line per phase: the model from the checkpoint; an example batch (the first s
 config's ``--split`` when the data is there, else a synthetic batch of the config's geometry:
 the package runs on any point count either way); ``torch.export`` with a dynamic point count;
 AOTInductor compilation into the package (written whole or not at all); and a check that the
-package loads and predicts what the eager model predicts on the example batch.
+package loads and predicts what the eager model predicts on the example batch. Then the
+package's SHA-256, printed and written beside it (``<out>.sha256``): a package is native code
+(:mod:`sgn.engine.packages`), and ``--model-sha256`` of predict / eval pins one.
 
 The package runs wherever this torch and sgn's op library are: ``sgn predict --model`` /
 ``sgn eval --model``, ``torch._inductor.aoti_load_package`` after ``import sgn._C``, or C++
@@ -16,7 +18,9 @@ The package runs wherever this torch and sgn's op library are: ``sgn predict --m
 from __future__ import annotations
 
 import argparse
+import os
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -40,10 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sgn.configs import load_config
-    from sgn.data.io import check_output_path
+    from sgn.data.io import check_output_path, file_mode
     from sgn.engine.checkpoint import load_trained_model
-    from sgn.engine.common import prepare_config
+    from sgn.engine.common import command_config
     from sgn.errors import InputError, SGNUserError
     from sgn.models.export import ExportError, PackagedModel, export, model_inputs, package, package_metadata
 
@@ -56,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SGNUserError("--device cuda: CUDA is not available")
-    cfg = prepare_config(load_config(args.config, args.overrides), args.data_root, root_required=False)
+    from sgn.engine.packages import is_package, write_sha256
+
+    if is_package(args.checkpoint):
+        raise SGNUserError(f"{args.checkpoint} is a model package already (from `sgn export`): export the "
+                           "checkpoint (.pth) it was made from")
+    cfg = command_config(args.config, args.overrides, args.data_root, root_required=False)
     say = (lambda *a: None) if args.no_progress else (lambda *a: print(*a, flush=True))
     clock = Timer(say)
 
@@ -65,23 +73,32 @@ def run(args: argparse.Namespace) -> int:
     with clock("2/5 example batch", ""):
         batch, source = example_batch(cfg, args.split, device)
         clock.note = f"{source}: {int(batch['points'].shape[0])} points"
-    with clock("3/5 torch.export", "dynamic point count"):
-        try:
-            ep = export(model, batch)
-        except ExportError as exc:
-            raise InputError(str(exc)) from None
-    with clock("4/5 AOTInductor", f"compiling into {out}"):
-        package(ep, out, package_metadata(cfg, device.type, cfg.get("name"), model.image_encoder.stride))
-    with clock("5/5 check", "the package against the eager model"):
-        packaged = PackagedModel(out, device)
-        with torch.no_grad():
-            want = model(model_inputs(batch))["ssc_logits"].argmax(1)
-            got = packaged(batch)["ssc_logits"].argmax(1)
-        agree = float((want == got).float().mean()) * 100
-        clock.note = f"voxel agreement {agree:.4f} %"
+    with warnings.catch_warnings():
+        # torch's export and AOTInductor use (and copy) the LeafSpec that torch itself deprecates:
+        # nothing of ours to change, and nothing for a user to do
+        warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
+                                category=FutureWarning)
+        with clock("3/5 torch.export", "dynamic point count"):
+            try:
+                ep = export(model, batch)
+            except ExportError as exc:
+                raise InputError(str(exc)) from None
+        with clock("4/5 AOTInductor", f"compiling into {out}"):
+            package(ep, out, package_metadata(cfg, device.type, cfg.get("name"), model.image_encoder.stride))
+            os.chmod(out, file_mode())  # the package's temporary file was private (0600): as a checkpoint's
+        with clock("5/5 check", "the package against the eager model"):
+            packaged = PackagedModel(out, device)
+            with torch.no_grad():
+                want = model(model_inputs(batch))["ssc_logits"].argmax(1)
+                got = packaged(batch)["ssc_logits"].argmax(1)
+            agree = float((want == got).float().mean()) * 100
+            clock.note = f"voxel agreement {agree:.4f} %"
     mb = out.stat().st_size / 2**20
+    digest, digest_file = write_sha256(out)
     print(f"wrote {out} ({mb:.1f} MiB, torch {torch.__version__}, {device.type}); run it with "
           f"`sgn predict --config {args.config} --model {out} ...`")
+    print(f"SHA-256 {digest} (also in {digest_file}): a package is native code that runs where it is loaded; "
+          f"--model-sha256 {digest} refuses any other file")
     return 0
 
 

@@ -1,5 +1,6 @@
 """The periodic parts of training, each with its own state: the metrics log, the progress
-bar, mid-epoch checkpoints, validation with the best checkpoint, and the epoch's last.pth.
+bar, mid-epoch checkpoints, validation with the best checkpoint, the learning-curve plot and
+the epoch's last.pth.
 
 A hook has five events (``Hook`` does nothing at each): ``before_epoch``, ``after_step``
 (with the step's :class:`sgn.engine.trainer.Step`), ``end_epoch`` (the loader is done, or the
@@ -200,6 +201,41 @@ class Validation(Hook):
         if value is not None and (best["value"] is None or value > best["value"]):
             p.best = {"metric": best["metric"], "value": float(value), "epoch": p.epoch - 1}
             trainer.save("best.pth")
+
+
+class LearningCurves(Hook):
+    """``<work_dir>/curves.png`` (:func:`sgn.engine.plots.plot_learning_curves` of ``log.jsonl``:
+    each loss term, the learning rate, validation IoU / mIoU) on rank 0, refreshed while the run
+    trains: at most every ``every_s`` seconds after a step, after every epoch (its validation
+    included) and when the run ends. A resumed run's curves start at the first iteration: the log
+    keeps the earlier records. Plotting reads the log only: the run's results do not depend on it."""
+
+    def __init__(self, work_dir: Path, enabled: bool, title: str = "", every_s: float = 30.0):
+        from sgn.engine.plots import CURVES
+
+        self.path = work_dir / CURVES
+        self.log = work_dir / "log.jsonl"
+        self.enabled = enabled
+        self.title = title
+        self.every_s = every_s
+        self.t_last = time.monotonic()
+
+    def draw(self) -> None:
+        from sgn.engine.plots import plot_learning_curves
+
+        if self.enabled:
+            plot_learning_curves(self.log, self.path, self.title)
+            self.t_last = time.monotonic()
+
+    def after_step(self, trainer: Any, step: Any) -> None:
+        if time.monotonic() - self.t_last >= self.every_s:
+            self.draw()
+
+    def after_epoch(self, trainer: Any) -> None:
+        self.draw()
+
+    def after_train(self, trainer: Any) -> None:
+        self.draw()
 
 
 class EpochCheckpoint(Hook):

@@ -75,10 +75,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sgn.configs import load_config
     from sgn.data import build_dataset
     from sgn.data.io import check_output_path
-    from sgn.engine.common import prepare_config
+    from sgn.engine.common import command_config
     from sgn.engine.distributed import barrier, cleanup_distributed, init_distributed
     from sgn.errors import SGNUserError
 
@@ -95,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if own:
         raise SGNUserError(f"{own[0]} is for your own images: add --images DIR")
     check_output_path(args.out, folder=True)
-    cfg = prepare_config(load_config(args.config, args.overrides), args.data_root)
+    cfg = command_config(args.config, args.overrides, args.data_root)
     info = init_distributed(args.device)
     try:
         predictor = predictor_from_args(cfg, args, info.device)

@@ -97,10 +97,9 @@ def camera_writer(out: str | Path, cfg: Mapping[str, Any]):
 
 def run(args: argparse.Namespace) -> int:
     """``sgn predict --images ...`` (``args``: sgn predict's, with :func:`add_camera_arguments`)."""
-    from sgn.configs import load_config
     from sgn.data.image_folder import ImageFolderDataset, list_images
     from sgn.data.io import check_output_path, write_text_atomic
-    from sgn.engine.common import prepare_config
+    from sgn.engine.common import command_config
     from sgn.engine.distributed import cleanup_distributed, init_distributed
 
     if args.data_root is not None:
@@ -118,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         raise SGNUserError(f"--depth-scale must be > 0 (16-bit PNG units per metre), got {args.depth_scale:g}")
     list_images(args.images)  # "image folder not found", not the data root's message
     check_output_path(args.out, folder=True)
-    cfg = prepare_config(load_config(args.config, args.overrides), data_root=args.images)
+    cfg = command_config(args.config, args.overrides, data_root=args.images)
     P, Tr, cam_info = camera_from_args(args)
     dataset = ImageFolderDataset(args.images, cfg["data"], P, Tr, depth=args.depth, right_images=args.right_images,
                                  baseline=args.baseline, depth_scale=args.depth_scale, resize=args.resize,

@@ -3,7 +3,8 @@ are ``sgn.engine.trainer``, its periodic parts ``sgn.engine.hooks``.
 
 AdamW + per-iteration cosine schedule with linear warmup, global-norm gradient
 clipping, validation every ``train.val_every`` epochs, ``last.pth`` / ``best.pth``
-checkpoints, a JSON-lines log (``<work_dir>/log.jsonl``) and optional TensorBoard.
+checkpoints, a JSON-lines log (``<work_dir>/log.jsonl``), its learning curves as a PNG
+(``<work_dir>/curves.png``, refreshed while training) and optional TensorBoard.
 Multi-process with ``torchrun`` (see ``sgn.engine.distributed``).
 
 Resuming is exact: the checkpoint holds the model, optimizer, scheduler, RNG states
@@ -29,9 +30,10 @@ from sgn.configs import load_config
 from sgn.engine import checkpoint as ckpt_io
 from sgn.engine.common import prepare_config, seed_everything, worker_init_fn
 from sgn.engine.distributed import DistInfo, ShardedSampler, init_distributed
-from sgn.engine.hooks import (Callback, EpochCheckpoint, JsonlLogger, MetricsLog, PeriodicCheckpoint, ProgressBar,
-                              Validation)
+from sgn.engine.hooks import (Callback, EpochCheckpoint, JsonlLogger, LearningCurves, MetricsLog, PeriodicCheckpoint,
+                              ProgressBar, Validation)
 from sgn.engine.optim import build_optimizer, build_scheduler
+from sgn.engine.plots import CURVES
 from sgn.engine.trainer import Trainer, TrainSettings
 from sgn.errors import SGNUserError, user_errors
 from sgn.options import add_data_root, add_device, add_no_progress, add_num_workers, check_num_workers
@@ -87,12 +89,14 @@ def prepare_work_dir(work_dir: Path, resume: str | None, force: bool, is_main: b
 
             for n in found:
                 (work_dir / n).unlink()
+            if (work_dir / CURVES).is_file():  # the old run's, drawn again as the new one trains
+                (work_dir / CURVES).unlink()
             if (work_dir / "tb").is_dir():
                 shutil.rmtree(work_dir / "tb")
             log.info("--force: deleted %s of the previous run in %s", ", ".join(found), work_dir)
     if is_main:
-        for p in remove_stale_temporaries(work_dir, ("last.pth", "best.pth", "config.yaml")):
-            log.info("removed %s (left by a checkpoint write that was killed)", p)
+        for p in remove_stale_temporaries(work_dir, ("last.pth", "best.pth", "config.yaml", CURVES)):
+            log.info("removed %s (left by a write that was killed)", p)
 
 
 def check_resume_config(cfg: Mapping[str, Any], saved: Mapping[str, Any] | None, path: Path) -> None:
@@ -157,7 +161,7 @@ def train(cfg: dict[str, Any], work_dir: str | Path, resume: str | None = None, 
                             logger, progress, int(settings.num_workers))
     trainer.register([MetricsLog(logger)] + ([Callback(on_iteration)] if on_iteration is not None else [])
                      + [ProgressBar(progress and info.is_main), PeriodicCheckpoint(int(settings.checkpoint_every)),
-                        validation, EpochCheckpoint()])
+                        validation, EpochCheckpoint(), LearningCurves(work_dir, info.is_main, str(cfg.get("name", "")))])
     t_start = time.time()
     start_iter = trainer.progress.global_iter
     try:
@@ -260,7 +264,10 @@ def run(args: argparse.Namespace) -> int:
         cfg.setdefault("train", {})["seed"] = args.seed
     if args.num_workers is not None:
         cfg.setdefault("train", {})["num_workers"] = args.num_workers
-    cfg = prepare_config(cfg, args.data_root, sections=("data", "model", "train"))
+    from sgn.configs import resolve_config
+
+    cfg = prepare_config(cfg, args.data_root, sections=("data", "model", "train"),
+                         source=f"config {resolve_config(args.config)}")
     work_dir = Path(args.work_dir or Path("work_dirs") / cfg["name"])
     try:
         summary = train(cfg, work_dir, resume=args.resume, device=args.device, max_iters=args.max_iters,
@@ -273,6 +280,10 @@ def run(args: argparse.Namespace) -> int:
     if summary["rank"] == 0:
         best = summary["best"]
         done, start = summary["global_iter"], summary["start_iter"]
+        if args.resume and done == start and not summary["stopped"]:
+            print(f"already complete: the run in {work_dir} has done all {done} iterations of its schedule, "
+                  "nothing to do (--force starts it over)")
+            return 0
         msg = f"trained {done - start} iterations in {summary['seconds']:.0f} s"
         if start:  # a resumed run: this run's share, not the earlier run's
             msg += f" (iterations {start + 1}-{done} of {summary['total_iters']}, resumed at {start})"

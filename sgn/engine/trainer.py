@@ -19,6 +19,7 @@ epochs around it; everything periodic (logging, checkpoints, validation) is a ho
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -55,6 +56,10 @@ def wrap_model(model: torch.nn.Module, info: DistInfo, find_unused_parameters: b
     SGN uses every trainable parameter in every step, so DDP needs no unused-parameter search."""
     if not info.distributed:
         return model
+    # The 1-channel transposed convolutions of the SVPN's U-Net get weight gradients whose strides
+    # differ from the weights' on size-1 dimensions only (the same memory layout); DDP's exact
+    # stride check reports that at the first backward as a performance problem. It is none.
+    warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
     return torch.nn.parallel.DistributedDataParallel(
         model, device_ids=[info.device.index] if info.device.type == "cuda" else None,
         find_unused_parameters=find_unused_parameters)

@@ -19,7 +19,7 @@ def test_quick_run_writes_every_case_and_the_w1_alternation(tmp_path, capsys):
     out = tmp_path / "sparse.json"
     threads = torch.get_num_threads()
     try:
-        assert bench.main(["--quick", "--threads", "1", "--alternate", "2", "--out", str(out)]) == 0
+        assert bench.main(["--quick", "--threads", "1", "--alternate", "2", "--json", str(out)]) == 0
     finally:
         torch.set_num_threads(threads)
     report = json.loads(out.read_text())

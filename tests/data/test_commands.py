@@ -128,3 +128,36 @@ def test_worker_processes_give_the_same_files(tiny_root):
         a = (base / "par" / "sequences" / "00" / f"{f}.bin").read_bytes()
         assert a == (base / "sequences_msnet3d_lidar" / "sequences" / "00" / f"{f}.bin").read_bytes()
     assert main(["depth", "--data-root", str(tiny_root), "--method", "convert", "--num-workers", "0"]) == 1
+
+
+def test_depth_says_what_it_wrote_and_why_it_skipped_frames(tiny_root, capsys):
+    """Synthetic data comes with depth maps and points: a run without --force writes nothing and
+    says why, also with --no-progress (which once printed nothing at all)."""
+    assert main(["depth", "--data-root", str(tiny_root), "--method", "sgbm", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "0 frame(s) written" in out and "2 skipped: their depth maps and pseudo-lidar exist already" in out
+    assert "--force rewrites them" in out
+    assert main(["depth", "--data-root", str(tiny_root), "--method", "convert", "--no-progress", "--force"]) == 0
+    out = capsys.readouterr().out
+    assert "2 frame(s) written" in out and "skipped" not in out
+
+
+def test_class_weights_of_absent_classes_are_never_negative(tiny_root, capsys, caplog):
+    """A class without voxels gets the largest weight of the classes present, not 10 / ln(0.001) < 0
+    (which would reward mistakes once pasted into a config for data that has the class)."""
+    import yaml
+
+    from sgn.data.classes import class_weights_from_frequencies
+
+    args = ["class-weights", "--config", "sgn_tiny", "--data-root", str(tiny_root), "--set", "data.grid_size=[64, 64, 8]",
+            "data.voxel_size=0.8", "data.splits={train: ['00']}", "--no-progress"]
+    assert main(args) == 0
+    got = yaml.safe_load(capsys.readouterr().out)
+    counts = np.array(list(got["frequencies"].values()))
+    weights = np.array(got["model"]["class_weights"])
+    assert (counts == 0).any() and (counts > 0).any()
+    assert (weights > 0).all()
+    present = class_weights_from_frequencies(counts[counts > 0])
+    np.testing.assert_array_equal(weights[counts > 0], present)
+    assert (weights[counts == 0] == present.max()).all()
+    assert "motorcyclist" in caplog.text and "largest of the classes present" in caplog.text

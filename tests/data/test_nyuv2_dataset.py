@@ -127,4 +127,6 @@ def test_class_weights_command_counts_the_training_labels(rooms, capsys, tmp_pat
         y = nyu_targets(read_sscnet_bin(rooms / "NYUtrain" / f"{name}.bin")[2])[0]
         want += np.bincount(y[y != 255].reshape(-1), minlength=12)
     assert list(got["frequencies"].values()) == want.tolist() and list(got["frequencies"])[0] == "empty"
-    assert got["model"]["class_weights"] == class_weights_from_frequencies(want).tolist()
+    expected = class_weights_from_frequencies(want)
+    expected[want == 0] = expected[want > 0].max()  # a class without voxels: the rarest present's weight
+    assert got["model"]["class_weights"] == expected.tolist()

@@ -271,6 +271,8 @@ def test_data_of_another_preset_than_the_config_is_one_error_saying_so(clean_tre
     assert "but the config reads grid 128x128x16 of 0.4 m voxels" in out
     assert "write data for this config with `sgn make-synthetic --preset small`" in out
     assert "restore" not in out and "1 error(s)" in out
+    rows = [line.split() for line in out.splitlines() if line.startswith(("train ", "val "))]
+    assert len(rows) == 2 and all(r[-1] == "ERRORS" for r in rows), out  # no "ok" row beside the error
     # without synthetic.yaml (data from elsewhere): one error per sequence from the voxel files' sizes
     (root / "synthetic.yaml").unlink()
     assert main(argv) == 1

@@ -79,3 +79,45 @@ def test_render_and_demo_errors(files, capsys):
     assert "no such file" in _error(capsys, ["render", str(files["tmp"] / "x.label"), "--out", "x.png"])
     assert "demo config not found" in _error(capsys, ["demo", "--quick", "--out", str(files["tmp"] / "d"),
                                                       "--config", str(files["tmp"] / "none.yaml")])
+
+
+def test_a_misspelt_option_is_one_line_with_the_closest_option(files, capsys):
+    """Before argparse would say a required option is missing, or dump its usage."""
+    assert main(["train", "--confg", str(files["good"])]) == 2
+    err = capsys.readouterr().err
+    assert err == "sgn train: error: unknown option --confg; did you mean --config?\n", err
+    assert main(["eval", "--chekpoint", "K"]) == 2
+    assert capsys.readouterr().err == "sgn eval: error: unknown option --chekpoint; did you mean --checkpoint?\n"
+    assert main(["eval", "--out=x.json", "--predictions", str(files["tmp"]), "--chekpoint=K"]) == 2
+    assert "did you mean --checkpoint?" in capsys.readouterr().err  # --opt=value, and the old --out still parses
+    assert main(["render", "x.label", "--xyzzy"]) == 2
+    assert capsys.readouterr().err == "sgn render: error: unknown option --xyzzy; sgn render --help lists the options\n"
+    # unambiguous abbreviations still parse as argparse allows them, and "--" ends the options
+    assert main(["eval", "--config", str(files["good"]), "--checkpoint", str(files["corrupt"]), "--no-prog"]) == 1
+    assert "unknown option" not in capsys.readouterr().err
+
+
+def test_config_errors_name_the_file_not_its_name_field(files, capsys):
+    import yaml
+
+    bad = files["tmp"] / "bad.yaml"
+    cfg = yaml.safe_load(files["good"].read_text())
+    cfg["name"] = "mytiny"
+    cfg["train"]["epocs"] = 3
+    bad.write_text(yaml.safe_dump(cfg))
+    for argv in (["train", "--config", str(bad)], ["eval", "--config", str(bad), "--checkpoint", "K.pth"],
+                 ["predict", "--config", str(bad), "--checkpoint", "K.pth", "--out", str(files["tmp"] / "p")]):
+        assert f"config {bad}: unknown key 'train.epocs'; did you mean 'train.epochs'?" in _error(capsys, argv)
+    del cfg["train"]["epocs"]
+    del cfg["train"]["lr"]
+    bad.write_text(yaml.safe_dump(cfg))
+    assert f"config {bad}: missing key 'train.lr'" in _error(capsys, ["train", "--config", str(bad)])
+    assert f"config {files['good']} after --set: unknown key 'train.lrr'" in _error(
+        capsys, ["train", "--config", str(files["good"]), "--set", "train.lrr=1"])
+
+
+def test_a_folder_given_to_render_is_named_as_a_folder(files, capsys):
+    empty = files["tmp"] / "e"
+    empty.mkdir()
+    err = _error(capsys, ["render", str(empty), "--out", str(files["tmp"] / "x.png")])
+    assert f"{empty} is a folder, not a volume" in err and "no such file" not in err and "--video" in err

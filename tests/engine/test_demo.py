@@ -18,16 +18,35 @@ def _printed(printed: str, start: str) -> list[str]:
 
 
 def test_demo_quick_runs_end_to_end(tmp_path, capsys, monkeypatch, caplog):
+    import torch
+
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"
+    threads = torch.get_num_threads()
     assert main(["demo", "--quick", "--out", "demo", "--no-progress"]) == 0  # a relative --out
     printed = capsys.readouterr().out
+    assert "2 threads" in printed and torch.get_num_threads() == threads  # the demo's own count, then restored
     assert "mIoU" in printed and "51.2 m" in printed and "render" in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert 0.0 <= metrics["iou"] <= 1.0 and "car" in metrics["per_class_iou"]
     assert metrics["split"] == "val" and metrics["sequences"] == ["08"]
     summary = (out / "metrics.md").read_text()  # what the docs quote
     assert "| IoU" in summary and "| mIoU" in summary and "51.2 m" in summary and "iterations" in summary
+    # the mIoU over the classes the scenes hold (the quick run's tiny preset: all 16 of the generator)
+    from sgn.data.synthetic import scene_classes
+
+    assert metrics["scene_classes"] == scene_classes("tiny") and len(metrics["scene_classes"]) == 16
+    want = sum(metrics["per_class_iou"][c] for c in metrics["scene_classes"]) / 16
+    assert abs(metrics["scene_miou"]["51.2"] - want) < 1e-12
+    assert "mIoU over the 16 classes of the synthetic scenes (car, bicycle," in printed
+    assert "| **mIoU, the 16 scene classes**" in summary and "| traffic-sign" in summary
+    # what a person looks at: the learning curves drawn as it trained, the evaluation's plots
+    for png in ("work_dir/curves.png", "plots/per_class_iou.png", "plots/confusion.png"):
+        assert (out / png).stat().st_size > 10_000, png
+    assert str(out / "work_dir" / "curves.png") in printed and "plots" in printed
+    # and the training weighed the classes by the counts of its own labels (sgn class-weights' rule)
+    cfg_written = yaml.safe_load((out / "sgn_tiny_demo.yaml").read_text())
+    assert len(cfg_written["model"]["class_weights"]) == 20 and min(cfg_written["model"]["class_weights"]) > 0
     labels = sorted(out.glob("predictions/sequences/08/predictions/*.label"))
     assert labels
     raw = data_io.read_voxel_label(labels[0], (64, 64, 8))

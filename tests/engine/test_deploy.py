@@ -29,6 +29,7 @@ def test_export_prints_a_line_per_phase_and_checks_the_package(exported):
                   "[4/5 AOTInductor] done", "[5/5 check] done", "voxel agreement 100.0000 %", f"wrote {out}"):
         assert phase in text, (phase, text)
     assert out.stat().st_size > 0 and not list(out.parent.glob(".m.pt2.*"))  # no temporary left
+    assert not [w for w in exported["warnings"] if "LeafSpec" in w], exported["warnings"]  # torch's, not the user's
 
 
 def test_without_data_the_example_batch_is_synthetic_of_the_configs_geometry(exported, tmp_path):
@@ -109,3 +110,73 @@ def test_train_compile_steps_like_the_eager_model(synthetic_root, tmp_path):
     assert len(graphs) == 3 and graphs[0] > 0 and graphs[1] == graphs[0] and graphs[2] == graphs[0], graphs
     assert not counters["recompiles"]
     np.testing.assert_allclose([v for v, _ in losses[True]], [v for v, _ in losses[False]], rtol=1e-3)
+
+
+def test_export_prints_and_records_the_packages_sha256_and_writes_it_0644(exported):
+    """A package is native code: `sgn export` says so, prints its SHA-256 and writes it beside the
+    package in sha256sum's format; the package gets a checkpoint's mode (mkstemp's 0600 before)."""
+    from sgn.data.io import file_mode
+    from sgn.engine.packages import sha256_file
+
+    pt2 = exported["pt2"]
+    digest = sha256_file(pt2)
+    assert f"SHA-256 {digest}" in exported["report"] and "native code" in exported["report"]
+    assert (pt2.parent / "m.pt2.sha256").read_text() == f"{digest}  m.pt2\n"
+    assert pt2.stat().st_mode & 0o777 == file_mode()
+
+
+def test_a_pinned_package_loads_and_any_other_file_is_refused(exported, tmp_path, capsys, caplog):
+    from sgn.engine.packages import sha256_file
+
+    digest = sha256_file(exported["pt2"])
+    base = ["eval", "--config", str(exported["config"]), "--split", "val", "--no-progress", "--model",
+            str(exported["pt2"])]
+    caplog.clear()
+    assert main(base) == 0
+    assert "native code that runs in this process" in caplog.text  # unpinned: said where it loads
+    caplog.clear()
+    assert main(base + ["--model-sha256", digest]) == 0
+    assert "native code" not in caplog.text
+    assert main(base + ["--model-sha256", str(exported["pt2"]) + ".sha256"]) == 0  # the recorded file
+    capsys.readouterr()
+    assert main(base + ["--model-sha256", "0" * 64]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"its SHA-256 is {digest}, not the pinned {'0' * 64}" in err, err
+    assert main(base + ["--model-sha256", "abc"]) == 1
+    assert "--model-sha256 takes the 64 hex digits" in capsys.readouterr().err
+    ckpt = ["eval", "--config", str(exported["config"]), "--split", "val", "--checkpoint", str(exported["ckpt"])]
+    assert main(ckpt + ["--model-sha256", digest]) == 1
+    assert "pins a model package: give the package with --model" in capsys.readouterr().err
+
+
+def test_a_truncated_package_or_one_given_as_a_checkpoint_is_one_clear_line(exported, tmp_path, capsys, caplog):
+    """Not torch's "Loading outdated pt2 file" and "not a package of this torch" (a truncated copy
+    is no version mismatch); a package where a checkpoint goes is named as one by every command."""
+    def err(args):
+        assert main(args) != 0
+        text = capsys.readouterr().err.strip()
+        assert text.count("\n") == 0, text
+        return text
+
+    data = exported["pt2"].read_bytes()
+    cut = tmp_path / "cut.pt2"
+    cut.write_bytes(data[: len(data) // 2])
+    caplog.clear()
+    msg = err(["predict", "--config", str(exported["config"]), "--split", "val", "--out", str(tmp_path / "p"),
+               "--model", str(cut)])
+    assert f"{cut} is not a whole model package (truncated or damaged" in msg and "this torch" not in msg, msg
+    assert "outdated" not in caplog.text
+    ev = ["eval", "--config", str(exported["config"]), "--split", "val", "--no-progress"]
+    assert "is a model package: give it with --model" in err(ev + ["--checkpoint", str(exported["pt2"])])
+    assert "--model takes a package from `sgn export` (.pt2)" in err(ev + ["--model", str(exported["ckpt"])])
+    renamed = tmp_path / "renamed.pth"
+    renamed.write_bytes(data)
+    assert "is a model package from `sgn export`, not a checkpoint: give it with --model" in err(
+        ev + ["--checkpoint", str(renamed)])
+    exp = ["export", "--config", str(exported["config"]), "--out", str(tmp_path / "again.pt2")]
+    assert "is a model package already (from `sgn export`): export the checkpoint (.pth)" in err(
+        exp + ["--checkpoint", str(exported["pt2"])])
+    pth_as_pt2 = tmp_path / "ckpt.pt2"
+    pth_as_pt2.write_bytes(exported["ckpt"].read_bytes())
+    assert "is a zip archive but not a model package from `sgn export` (a checkpoint? give it with --checkpoint)" in \
+        err(ev + ["--model", str(pth_as_pt2)])

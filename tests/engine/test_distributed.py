@@ -30,6 +30,8 @@ def test_torchrun_two_processes_average_gradients_like_one_process(synthetic_roo
                            str(WORKER), str(path), str(tmp_path)], env=env, capture_output=True, text=True,
                           timeout=400)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    # DDP's stride warning about the 1-channel transposed convolutions is no problem (trainer.wrap_model)
+    assert "Grad strides do not match bucket view strides" not in proc.stderr
     ddp = torch.load(tmp_path / "ddp_grads.pt", weights_only=False)
     assert ddp["world_size"] == 2
 

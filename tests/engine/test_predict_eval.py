@@ -60,9 +60,13 @@ def test_eval_of_checkpoint_and_of_its_label_files_agree(trained, tmp_path, caps
                  "--out", str(pred), "--split", "val", "--no-progress", "--num-workers", "0"]) == 0
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     assert main(["eval", "--config", str(trained["config"]), "--checkpoint", str(trained["ckpt"]),
-                 "--out", str(a), "--no-progress", "--num-workers", "0"]) == 0
+                 "--out", str(a), "--no-progress", "--num-workers", "0", "--plots", str(tmp_path / "plots")]) == 0
     printed = capsys.readouterr().out
     assert "mIoU" in printed and "12.8 m" in printed and "51.2 m" in printed and "traffic-sign" in printed
+    for name in ("per_class_iou.png", "confusion.png"):  # --plots
+        assert f"wrote {tmp_path / 'plots' / name}" in printed
+        assert _png_size(tmp_path / "plots" / name)[0] > 300
+    assert _png_size(trained["ckpt"].parent / "curves.png") == (1100, 750)  # what sgn train draws as it trains
     assert main(["eval", "--config", str(trained["config"]), "--data-root", str(trained["cfg"]["data"]["root"]),
                  "--predictions", str(pred), "--out", str(b), "--no-progress"]) == 0
     ma, mb = json.loads(a.read_text()), json.loads(b.read_text())
@@ -71,6 +75,14 @@ def test_eval_of_checkpoint_and_of_its_label_files_agree(trained, tmp_path, caps
     assert set(ma["per_class_iou"]) == set(SEMANTIC_KITTI.names[1:])
     assert all(0.0 <= v <= 1.0 for v in [ma["iou"], ma["precision"], ma["recall"], ma["miou"]])
     assert set(ma["ranges"]) == {"12.8", "25.6", "51.2"} and ma["iou"] == ma["ranges"]["51.2"]["iou"]
+
+
+def _png_size(path):
+    import cv2
+
+    img = cv2.imread(str(path))
+    assert img is not None, path
+    return img.shape[1], img.shape[0]
 
 
 def test_eval_predictions_with_a_missing_file_is_a_one_line_error(trained, tmp_path, capsys):

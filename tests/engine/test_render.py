@@ -175,7 +175,7 @@ def test_a_label_of_another_grid_names_the_grids_it_fits(tmp_path, capsys, synth
     assert main(["render", str(path), "--out", str(tmp_path / "a.png")]) == 1
     err = capsys.readouterr().err
     assert "65536 bytes, not the 4194304 of a uint16 .label on the grid 256x256x32" in err
-    assert "it fits 64x64x8 (make-synthetic --preset tiny): pass --grid-size X Y Z, or --config C" in err
+    assert "it fits 64x64x8 (make-synthetic --preset tiny or demo): pass --grid-size X Y Z, or --config C" in err
     # eval --predictions of such files against the default grid
     pred = tmp_path / "pred" / "sequences" / "08" / "predictions"
     pred.mkdir(parents=True)

@@ -70,6 +70,11 @@ def test_sgn_train_command_with_overrides_and_resume(synthetic_root, tmp_path, c
     # the summary counts this run's iterations, not the earlier run's too
     assert "trained 3 iterations in" in capsys.readouterr().out
     assert [r["global_iter"] for r in _losses(work)] == [1, 2, 3, 4]
+    # resuming the finished run: nothing to do, said so (not "trained 0 iterations (iterations 5-4 of 4)")
+    assert main(base + ["--resume", "--set", "train.lr=0.002"]) == 0
+    out = capsys.readouterr().out
+    assert "already complete" in out and "all 4 iterations" in out and "trained 0" not in out, out
+    assert torch.load(work / "last.pth", weights_only=False)["global_iter"] == 4
 
 
 def test_ctrl_c_says_where_the_checkpoint_is_and_how_to_resume(synthetic_root, tmp_path, capsys, monkeypatch):

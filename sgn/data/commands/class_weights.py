@@ -1,8 +1,10 @@
 """``sgn class-weights``: per-class voxel counts of a split's labels and the CE weights they give.
 
 The weights are SPEC §1.5's ``round(10 / ln(f + 0.001), 3)`` of the counts ``f`` of the 1:1
-training labels (255 excluded), as the class tables' weights derive from their frequencies. The
-output is YAML: ``frequencies`` and ``model.class_weights`` ready to paste into a config.
+training labels (255 excluded), as the class tables' weights derive from their frequencies; a
+class without voxels (where the formula is negative) gets the largest weight of the classes
+present. The output is YAML: ``frequencies`` and ``model.class_weights`` ready to paste into a
+config.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from sgn.data.classes import IGNORE_INDEX
+from sgn.errors import InputError
 
 log = logging.getLogger("sgn.class_weights")
 
@@ -62,11 +65,16 @@ def run(args: argparse.Namespace) -> int:
         data["root"] = args.data_root
     counts = class_frequencies(data, args.split, progress=not args.no_progress)
     names = get_class_table(data["dataset"]).names
+    if not counts.any():
+        raise InputError(f"split {args.split!r} of {data.get('root')} has no labelled voxel to count")
     weights = class_weights_from_frequencies(counts)
     absent = [n for n, c in zip(names, counts) if c == 0]
-    if absent:  # 10 / ln(0.001) < 0: such a weight would reward mistakes
-        log.warning("no %s voxels of %s in split %s: their weights are negative; set them by hand",
-                    data["dataset"], ", ".join(absent), args.split)
+    if absent:
+        # 10 / ln(0 + 0.001) < 0 would reward mistakes on data that has the class: the rarest
+        # class present's weight instead (rarer still), which changes nothing on this split
+        weights[counts == 0] = weights[counts > 0].max()
+        log.warning("no %s voxels in split %s: their weights are the largest of the classes present (%.3f)",
+                    ", ".join(absent), args.split, weights[counts > 0].max())
     text = yaml.safe_dump({"dataset": data["dataset"], "split": args.split,
                            "frequencies": {n: int(c) for n, c in zip(names, counts)},
                            "model": {"class_weights": [float(w) for w in weights]}}, sort_keys=False)

@@ -156,8 +156,17 @@ def run_nyu(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"{args.data_root / args.depth_dir}: no NYUtrain/ or NYUtest/ depth maps (.npy / .png) found")
     done = sum(map_with_progress(_one_nyu_frame, work, args.num_workers, desc="depth (convert)",
                                  progress=not args.no_progress))
-    log.info("depth: %d frame(s) written to %s, %d already done", done, tree.root / lidar, len(work) - done)
+    print(summary(done, len(work) - done, tree.root / lidar, "their points"))
     return 0
+
+
+def summary(done: int, skipped: int, where: Path | str, existing: str) -> str:
+    """The line a depth run ends with: what it wrote, and why it left the other frames alone."""
+    line = f"depth: {done} frame(s) written under {where}"
+    if skipped:
+        line += (f"; {skipped} skipped: {existing} exist already (from an earlier run, or `sgn make-synthetic`); "
+                 "--force rewrites them")
+    return line
 
 
 def run(args: argparse.Namespace) -> int:
@@ -181,6 +190,6 @@ def run(args: argparse.Namespace) -> int:
     results = map_with_progress(_one_frame, [(job, src, options) for job, src in work], args.num_workers,
                                 desc=f"depth ({args.method})", progress=not args.no_progress)
     done = sum(results)
-    skipped = len(work) - done
-    log.info("depth: %d frame(s) written, %d already done", done, skipped)
+    existing = "their depth maps and pseudo-lidar" if args.method == "sgbm" else "their pseudo-lidar files"
+    print(summary(done, len(work) - done, args.data_root, existing))
     return 0

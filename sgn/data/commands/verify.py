@@ -172,6 +172,10 @@ def verify(dataset: str, root: str | Path, data: dict[str, Any], splits: dict[st
         check_sequence(w, s, bar)
     if bar is not None:
         bar.close()
+    if mismatch:  # every sequence was written for another geometry: none of them reads as this config asks
+        for row in rep.rows:
+            if row.get("status") == "ok":
+                row["status"] = "ERRORS"
     return rep
 
 
