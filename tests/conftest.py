@@ -54,3 +54,26 @@ def exported(synthetic_root, tmp_path_factory) -> dict:
     model = load_trained_model(cfg, ckpt, torch.device("cpu"))
     return {"cfg": cfg, "config": config, "ckpt": ckpt, "pt2": tmp / "m.pt2", "model": model, "tmp": tmp,
             "report": report.getvalue(), "warnings": [str(w.message) for w in caught]}
+
+
+@pytest.fixture(scope="session")
+def sgn_run(tmp_path_factory) -> Path:
+    """examples/cpp/sgn_run.cpp built against the CPU torch wheel's libtorch (once per session)."""
+    import shutil
+    import subprocess
+
+    import torch.utils.cpp_extension
+
+    from tests.helpers import REPO
+
+    cxx = shutil.which("c++") or shutil.which("g++")
+    assert cxx, "a C++ compiler is needed (the extension was built with one)"
+    root = torch.utils.cpp_extension.include_paths()[0].rsplit("/include", 1)[0]
+    exe = tmp_path_factory.mktemp("sgn_run") / "sgn_run"
+    build = [cxx, "-std=c++20", "-O1", str(REPO / "examples" / "cpp" / "sgn_run.cpp"), "-o", str(exe),
+             f"-I{root}/include", f"-I{root}/include/torch/csrc/api/include", f"-L{root}/lib",
+             f"-Wl,-rpath,{root}/lib", "-ltorch", "-ltorch_cpu", "-lc10", "-ldl",
+             f"-D_GLIBCXX_USE_CXX11_ABI={int(torch._C._GLIBCXX_USE_CXX11_ABI)}"]
+    proc = subprocess.run(build, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return exe

@@ -4,7 +4,6 @@
 // per-point and per-voxel arithmetic below is the one both run.
 #pragma once
 
-#include <cmath>
 #include <cstdint>
 
 #include "common/checks.h"
@@ -25,12 +24,13 @@ struct VoxelGrid {
   int64_t stride[kMaxVoxelDims];  // row-major over the output axes
 
   // The voxel key of point p (its C features), or -1 when outside the grid (NaN included):
-  // floor((p - lo) / size) per axis, in the points' precision T.
+  // floor((p - lo) / size) per axis, in the points' precision T. (floor(q) is in [0, shape) exactly
+  // when q is, and is then q truncated: no floor call.)
   template <typename T>
   SGN_HD int64_t key(const T* p) const {
     int64_t k = 0;
     for (int j = 0; j < dims; ++j) {
-      const T q = floor((p[axis[j]] - (T)lo[j]) / (T)size[j]);
+      const T q = (p[axis[j]] - (T)lo[j]) / (T)size[j];
       if (!(q >= (T)0 && q < (T)shape[j])) return -1;
       k += (int64_t)q * stride[j];
     }

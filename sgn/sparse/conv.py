@@ -42,6 +42,8 @@ def _row_tensors(value):
     if isinstance(value, SparseTensor):
         yield value.features
         yield value.coords
+    elif hasattr(value, "sparse_rows"):  # another library's sparse tensor (sgn.compat)
+        yield from value.sparse_rows()
     elif isinstance(value, torch.Tensor):
         if 1 <= value.dim() <= 2:
             yield value
@@ -108,7 +110,9 @@ def conv_with_map(features: torch.Tensor, weight: torch.Tensor, bias: torch.Tens
     if features.shape[1] != weight.shape[1]:
         raise ValueError(f"features have {features.shape[1]} channels, the weight expects {weight.shape[1]}")
     if features.dtype != weight.dtype:
-        raise ValueError(f"features are {features.dtype} but the weight is {weight.dtype}")
+        raise ValueError(f"features are {features.dtype} but the weight is {weight.dtype}: cast the features "
+                         f"(.to({weight.dtype})) or the network (.to({features.dtype})), or run the network under "
+                         "torch.autocast")
     return _SparseConvFn.apply(features.contiguous(), weight.contiguous(),
                                None if bias is None else bias.contiguous(), kmap)
 

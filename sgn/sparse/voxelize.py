@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional, Sequence
 
+import numpy as np
 import torch
 
 from sgn.sparse import ops
@@ -35,7 +36,7 @@ class Voxelization(NamedTuple):
 
 def _f32(v: float) -> float:
     """``v`` rounded to float32, as a Python float."""
-    return float(torch.tensor(v, dtype=torch.float32))
+    return float(np.float32(v))
 
 
 def grid_shape(voxel_size: Sequence[float], point_range: Sequence[float]) -> list[int]:
@@ -47,16 +48,16 @@ def grid_shape(voxel_size: Sequence[float], point_range: Sequence[float]) -> lis
         raise ValueError(f"voxelize: voxel_size needs 1 to 4 entries and point_range twice as many "
                          f"(mins, then maxes), got {len(voxel_size)} and {len(point_range)}")
     shape = []
-    for j in range(d):
-        lo, hi, size = (torch.tensor(v, dtype=torch.float32) for v in (point_range[j], point_range[d + j],
-                                                                       voxel_size[j]))
-        if not (math.isfinite(size.item()) and size.item() > 0):
-            raise ValueError(f"voxelize: voxel_size[{j}] must be > 0, got {voxel_size[j]}")
-        cells = ((hi - lo) / size).item()  # float32 arithmetic
-        if not (math.isfinite(cells) and cells >= 0.5):
-            raise ValueError(f"voxelize: point_range axis {j} ({point_range[j]} .. {point_range[d + j]}) holds no "
-                             f"voxel of size {voxel_size[j]}")
-        shape.append(int(math.floor(cells + 0.5)))
+    with np.errstate(all="ignore"):
+        for j in range(d):
+            lo, hi, size = np.float32(point_range[j]), np.float32(point_range[d + j]), np.float32(voxel_size[j])
+            if not (math.isfinite(size) and size > 0):
+                raise ValueError(f"voxelize: voxel_size[{j}] must be > 0, got {voxel_size[j]}")
+            cells = float((hi - lo) / size)  # float32 arithmetic
+            if not (math.isfinite(cells) and cells >= 0.5):
+                raise ValueError(f"voxelize: point_range axis {j} ({point_range[j]} .. {point_range[d + j]}) holds "
+                                 f"no voxel of size {voxel_size[j]}")
+            shape.append(int(math.floor(cells + 0.5)))
     return shape
 
 

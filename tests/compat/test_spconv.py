@@ -368,11 +368,7 @@ def test_layer_signatures_and_defaults_are_spconvs():
 
 
 def test_what_spconv_has_and_sgn_does_not_raises_not_implemented():
-    from sgn.compat.spconv.pytorch.utils import PointToVoxel
-
-    for make, what in [(lambda: spconv.SparseConv4d(2, 2, 3), "4D"), (lambda: spconv.SubMConv3d(4, 4, 3, groups=2),
-                                                                      "groups"),
-                       (lambda: PointToVoxel([0.1] * 3, [0] * 6, 4, 100, 5), "PointToVoxel"),
+    for make, what in [(lambda: spconv.SparseConv4d(2, 2, 3), "4D"),
                        (lambda: spconv.SparseConvTensor(torch.zeros(1, 2, dtype=torch.int8),
                                                         torch.zeros(1, 4, dtype=torch.int32), [2, 2, 2], 1), "int8"),
                        (lambda: spconv.SparseConvTensor(torch.zeros(1, 2), torch.zeros(1, 5, dtype=torch.int32),
@@ -380,6 +376,9 @@ def test_what_spconv_has_and_sgn_does_not_raises_not_implemented():
                        (lambda: spconv.functional.indice_conv(), "indice_conv")]:
         with pytest.raises(NotImplementedError, match=what):
             make()
+    with pytest.raises(AssertionError, match="don't support groups for now") as err:  # spconv's assert
+        spconv.SubMConv3d(4, 4, 3, groups=2)
+    assert "(spconv does)" not in str(err.value)
     data = spconv.SubMConv3d(2, 2, 3, indice_key="s")(
         spconv.SparseConvTensor(torch.randn(3, 2), torch.tensor([[0, 0, 0, 0], [0, 1, 0, 0], [0, 3, 3, 3]]).int(),
                                 [4, 4, 4], 1)).indice_dict["s"]

@@ -137,12 +137,13 @@ def test_second_call_without_clearing_keeps_spconvs_stale_slots():
         assert_bits_equal(ours.numpy(), t, f"PointToVoxel second call [{i}]")
 
 
-def test_returned_tensors_are_views_of_the_buffers_as_in_spconv():
+def test_a_calls_results_are_its_own_where_spconvs_are_views_the_next_call_overwrites():
     gen = su.Point2VoxelCPU3d([0.5, 0.5, 0.5], [0, 0, 0, 4, 4, 4], 4, 100, 3)
     voxels, _, _ = gen.point_to_voxel(tv.from_numpy(small_cloud(200, 3, 4, seed=1).numpy()))
     view, copy = voxels.numpy_view(), voxels.numpy()
     gen.point_to_voxel(tv.from_numpy(small_cloud(200, 3, 4, seed=2).numpy()))
-    assert not np.array_equal(view, copy)  # the view saw the next call's voxels; the copy did not
+    assert np.array_equal(view, copy)
+    assert not np.array_equal(gen.voxels.numpy()[: len(copy)], copy)  # the buffer holds the second call's
 
 
 class VoxelGeneratorWrapper:

@@ -15,7 +15,6 @@ import zipfile
 
 import pytest
 import torch
-import torch.utils.cpp_extension
 import yaml
 
 from sgn.configs import load_config
@@ -156,24 +155,14 @@ def test_example_inputs_have_the_documented_shapes():
     assert yaml.safe_dump(json.loads(package_metadata(cfg, "cpu")["geometry"]))  # plain data
 
 
-def test_the_cpp_loader_runs_a_package_without_python(tiny_package, tmp_path):
+def test_the_cpp_loader_runs_a_package_without_python(tiny_package, sgn_run, tmp_path):
     """examples/cpp/sgn_run.cpp, built against the CPU torch wheel's libtorch, runs the package with
     our op library dlopen()ed (its Python module init is never needed) and gives eager's outputs."""
     import os
-    import shutil
 
     import sgn._C
 
-    cxx = shutil.which("c++") or shutil.which("g++")
-    assert cxx, "a C++ compiler is needed (the extension was built with one)"
-    root = torch.utils.cpp_extension.include_paths()[0].rsplit("/include", 1)[0]
-    exe = tmp_path / "sgn_run"
-    build = [cxx, "-std=c++20", "-O1", str(REPO / "examples" / "cpp" / "sgn_run.cpp"), "-o", str(exe),
-             f"-I{root}/include", f"-I{root}/include/torch/csrc/api/include", f"-L{root}/lib",
-             f"-Wl,-rpath,{root}/lib", "-ltorch", "-ltorch_cpu", "-lc10", "-ldl",
-             f"-D_GLIBCXX_USE_CXX11_ABI={int(torch._C._GLIBCXX_USE_CXX11_ABI)}"]
-    proc = subprocess.run(build, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    exe = sgn_run
     path, model, cfg = tiny_package
     batch = example_inputs(cfg, num_points=1800, seed=9)
     torch.save([batch[k] for k in INPUT_KEYS], tmp_path / "in.pt")

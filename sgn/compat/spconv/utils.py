@@ -2,16 +2,19 @@
 ``Point2VoxelGPU1d .. 4d``, computed by sgn's ``voxelize`` op (``sgn.sparse.voxelize``).
 
 They take and return tensorview tensors (``from cumm import tensorview as tv``: the real cumm's or
-``sgn.compat.cumm``'s; numpy arrays and torch tensors are taken too) and keep spconv's buffers:
-``voxels [max_num_voxels, max_num_points_per_voxel, C]`` float32, ``indices [max_num_voxels, D]``
-int32 (zyx), ``num_per_voxel [max_num_voxels]`` int32; a call returns views of their first M rows
-(as spconv's do: copy them with ``.numpy()`` before the next call), with spconv's contents: voxels
+``sgn.compat.cumm``'s; numpy arrays and torch tensors are taken too) and have spconv's buffers
+(``voxels [max_num_voxels, max_num_points_per_voxel, C]`` float32, ``indices [max_num_voxels, D]``
+int32 (zyx), ``num_per_voxel [max_num_voxels]`` int32, as spconv leaves them after each call). A
+call returns spconv's contents: voxels
 numbered by their first point, each voxel's points in input order up to the cap, the
 ``max_num_voxels`` cap, points on or past the range's upper bound dropped, float64 points voxelised
 in float64 and stored as float32; ``clear_voxels=False`` leaves the earlier calls' values in the
 unused slots, as spconv does.
 
 Where sgn differs on purpose:
+- A call returns tensors of its own (spconv's are views of its buffers, which the next call
+  overwrites: OpenPCDet copies them with ``.numpy()`` for that reason); only a call with
+  ``clear_voxels=False`` returns views of the buffers, as it builds on them.
 - ``point_to_voxel_empty_mean`` on the CPU fills a voxel's unused slots with the mean of its points.
   spconv 2.3.8's CPU generator adds the previous voxel's mean to each voxel's sum (its mean buffer
   is cleared with ``std::vector::clear()`` and then indexed), so only its first voxel's mean is
@@ -78,37 +81,93 @@ def calc_meta_data(vsize_xyz: Sequence[float], coors_range_xyz: Sequence[float]
     return vsize, grid, stride, lo + hi
 
 
-def voxelize_into(points: torch.Tensor, voxels: torch.Tensor, indices: torch.Tensor, num_per_voxel: torch.Tensor,
-                  vsize: Sequence[float], grid_size: Sequence[int], coors_range: Sequence[float],
-                  clear_voxels: bool, empty_mean: bool, rows_used: int = -1) -> Tuple[int, torch.Tensor]:
-    """spconv's static point-to-voxel call: voxelise ``points`` into spconv's buffers (zyx meta
-    data, as :func:`calc_meta_data` gives). Returns the voxel count M and each point's voxel (-1:
-    none). ``rows_used``: how many leading rows of ``voxels`` may be non-zero (-1: unknown), so
-    that clearing touches only those."""
-    d = len(grid_size)
+def _check_points(points: torch.Tensor, d: int, features: int, device: torch.device) -> None:
     require(points.dim() == 2 and points.shape[1] >= d, f"points must be [N, >= {d}], got {list(points.shape)}")
     require(points.dtype in (torch.float32, torch.float64),
             f"points must be float32 or float64, got {points.dtype} (spconv's generators take those two)")
-    require(points.shape[1] == voxels.shape[2], f"your points num features doesn't equal to voxel: points have "
-                                                f"{points.shape[1]} features, voxels {voxels.shape[2]}")
-    require(points.device == voxels.device, f"points are on {points.device}, the voxel buffers on {voxels.device}")
-    res = ops.voxelize(points.contiguous(), list(vsize), list(coors_range[:d]), list(grid_size),
-                       list(range(d - 1, -1, -1)), voxels.shape[0], voxels.shape[1], empty_mean, voxels.dtype)
-    vox, coords, num, point_voxel = res
+    require(points.shape[1] == features, f"your points num features doesn't equal to voxel: points have "
+                                         f"{points.shape[1]} features, voxels {features}")
+    require(points.device.type == device.type and (device.type == "cpu" or points.device.index == device.index),
+            f"points are on {points.device}, the voxel buffers on {device}")
+
+
+def _voxelize(points: torch.Tensor, vsize, grid_size, coors_range, max_voxels: int, max_points: int,
+              empty_mean: bool, dtype: torch.dtype):
+    d = len(grid_size)
+    return ops.voxelize(points.contiguous(), list(vsize), list(coors_range[:d]), list(grid_size),
+                        list(range(d - 1, -1, -1)), max_voxels, max_points, empty_mean, dtype)
+
+
+def _write(result, voxels: torch.Tensor, indices: torch.Tensor, num_per_voxel: torch.Tensor, clear_voxels: bool,
+           empty_mean: bool, rows_used: int = -1) -> int:
+    """A call's result into spconv's buffers, as spconv leaves them: with ``clear_voxels`` the rows
+    after the M voxels zero (``rows_used``: how many leading rows may be non-zero, -1: unknown),
+    without it the unused slots keeping what they held. Returns M."""
+    vox, coords, num, _ = result
     m = vox.shape[0]
     with torch.no_grad():
-        if clear_voxels:  # rows m.. that may hold an earlier call's voxels are zeroed, the rest overwritten
+        if clear_voxels:
             voxels[:m] = vox
             voxels[m: voxels.shape[0] if rows_used < 0 else max(rows_used, m)].zero_()
         elif empty_mean:
             voxels[:m] = vox
-        else:  # the stored points only: the unused slots keep what they held
+        else:
             mask = torch.arange(voxels.shape[1], device=vox.device)[None, :] < num[:, None]
             voxels[:m][mask] = vox[mask]
         indices[:m] = coords
         num_per_voxel.zero_()
         num_per_voxel[:m] = num
-    return m, point_voxel
+    return m
+
+
+def voxelize_into(points: torch.Tensor, voxels: torch.Tensor, indices: torch.Tensor, num_per_voxel: torch.Tensor,
+                  vsize: Sequence[float], grid_size: Sequence[int], coors_range: Sequence[float],
+                  clear_voxels: bool, empty_mean: bool) -> Tuple[int, torch.Tensor]:
+    """spconv's static point-to-voxel call: voxelise ``points`` into the given buffers (zyx meta
+    data, as :func:`calc_meta_data` gives). Returns the voxel count M and each point's voxel (-1: none)."""
+    _check_points(points, len(grid_size), voxels.shape[2], voxels.device)
+    res = _voxelize(points, vsize, grid_size, coors_range, voxels.shape[0], voxels.shape[1], empty_mean, voxels.dtype)
+    return _write(res, voxels, indices, num_per_voxel, clear_voxels, empty_mean), res[3]
+
+
+class VoxelBuffers:
+    """A generator's buffers (spconv's ``voxels [max_voxels, P, C]`` float32, ``indices [max_voxels,
+    D]`` int32, ``num_per_voxel [max_voxels]`` int32), made and filled only when read: a call with
+    ``clear_voxels`` returns its own tensors and leaves its result pending here, so that the common
+    call neither clears nor copies spconv's whole buffers; reading them (or a call without
+    ``clear_voxels``, which builds on them) writes what spconv's would hold."""
+
+    def __init__(self, max_voxels: int, max_points: int, features: int, ndim: int, device: torch.device):
+        self.shape = (max_voxels, max_points, features)
+        self.ndim, self.device = ndim, device
+        self._full = None  # (voxels, indices, num_per_voxel), or None before anything read them
+        self._pending = None  # the last call's result, not yet written
+        self._rows_used = 0  # leading rows of the voxel buffer that may be non-zero
+
+    def full(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if self._full is None:
+            m, p, c = self.shape
+            self._full = (torch.zeros(m, p, c, device=self.device),
+                          torch.zeros(m, self.ndim, dtype=torch.int32, device=self.device),
+                          torch.zeros(m, dtype=torch.int32, device=self.device))
+        if self._pending is not None:
+            self._rows_used = _write(self._pending, *self._full, True, False, self._rows_used)
+            self._pending = None
+        return self._full
+
+    def run(self, points: torch.Tensor, vsize, grid, crange, clear_voxels: bool, empty_mean: bool):
+        """One call: ``(voxels, indices, num_per_voxel, point_voxel)``, the first three the call's own
+        tensors (with ``clear_voxels``) or views of the buffers' first M rows (without)."""
+        max_v, max_p, c = self.shape
+        _check_points(points, self.ndim, c, self.device)
+        res = _voxelize(points, vsize, grid, crange, max_v, max_p, empty_mean, torch.float32)
+        if clear_voxels:
+            self._pending = res
+            return res
+        full = self.full()
+        m = _write(res, *full, False, empty_mean)
+        self._rows_used = max(self._rows_used, m)
+        return full[0][:m], full[1][:m], full[2][:m], res[3]
 
 
 class _Point2Voxel:
@@ -125,13 +184,20 @@ class _Point2Voxel:
                 f"be >= 0 and num_point_features ({num_point_features}) >= {self.ndim}")
         self._vsize, self._grid, self._stride, self._range = calc_meta_data(vsize_xyz, coors_range_xyz)
         device = _gpu_device() if self._gpu else torch.device("cpu")
-        wrap = _wrap_for(_tv())
-        self._voxels = torch.zeros(max_num_voxels, max_num_points_per_voxel, num_point_features, device=device)
-        self._indices = torch.zeros(max_num_voxels, self.ndim, dtype=torch.int32, device=device)
-        self._num = torch.zeros(max_num_voxels, dtype=torch.int32, device=device)
-        self._wrap = wrap
-        self.voxels, self.indices, self.num_per_voxel = wrap(self._voxels), wrap(self._indices), wrap(self._num)
-        self._rows_used = 0
+        self._buffers = VoxelBuffers(max_num_voxels, max_num_points_per_voxel, num_point_features, self.ndim, device)
+        self._wrap = _wrap_for(_tv())
+
+    @property
+    def voxels(self):
+        return self._wrap(self._buffers.full()[0])
+
+    @property
+    def indices(self):
+        return self._wrap(self._buffers.full()[1])
+
+    @property
+    def num_per_voxel(self):
+        return self._wrap(self._buffers.full()[2])
 
     @property
     def grid_size(self) -> List[int]:
@@ -142,24 +208,26 @@ class _Point2Voxel:
         return calc_meta_data(vsize_xyz, coors_range_xyz)
 
     def _run(self, points, clear_voxels: bool, empty_mean: bool):
-        pts = as_torch(points)
-        m, _ = voxelize_into(pts, self._voxels, self._indices, self._num, self._vsize, self._grid, self._range,
-                             clear_voxels, empty_mean, self._rows_used)
-        self._rows_used = m if clear_voxels else max(self._rows_used, m)
-        w = self._wrap
-        return w(self._voxels[:m]), w(self._indices[:m]), w(self._num[:m])
+        res = self._buffers.run(as_torch(points), self._vsize, self._grid, self._range, clear_voxels, empty_mean)
+        return tuple(self._wrap(t) for t in res[:3])
+
+
+def _static_call(points, voxels, indices, num_per_voxel, points_voxel_id, vsize, grid_size, coors_range,
+                 clear_voxels: bool, empty_mean: bool):
+    """spconv's static generator calls: into the caller's buffers, returning views of their first M rows."""
+    v, i, n = as_torch(voxels, "voxels"), as_torch(indices, "indices"), as_torch(num_per_voxel, "num_per_voxel")
+    m, point_voxel = voxelize_into(as_torch(points), v, i, n, vsize, grid_size, coors_range, clear_voxels, empty_mean)
+    as_torch(points_voxel_id, "points_voxel_id").copy_(point_voxel)
+    wrap = _wrap_for(_tv())
+    return wrap(v[:m]), wrap(i[:m]), wrap(n[:m])
 
 
 def _static(empty_mean: bool):
     def point_to_voxel_static(points, voxels, indices, num_per_voxel, densehashdata, points_voxel_id,
                               vsize: List[float], grid_size: List[int], grid_stride: List[int],
                               coors_range: List[float], clear_voxels: bool = True):
-        v, i, n = as_torch(voxels, "voxels"), as_torch(indices, "indices"), as_torch(num_per_voxel, "num_per_voxel")
-        m, point_voxel = voxelize_into(as_torch(points), v, i, n, vsize, grid_size, coors_range, clear_voxels,
-                                       empty_mean)
-        as_torch(points_voxel_id, "points_voxel_id").copy_(point_voxel)
-        wrap = _wrap_for(_tv())
-        return wrap(v[:m]), wrap(i[:m]), wrap(n[:m])
+        return _static_call(points, voxels, indices, num_per_voxel, points_voxel_id, vsize, grid_size, coors_range,
+                            clear_voxels, empty_mean)
 
     return staticmethod(point_to_voxel_static)
 
@@ -176,7 +244,7 @@ class _Point2VoxelCPU(_Point2Voxel):
     max_num_points_per_voxel)``."""
 
     def point_to_voxel(self, points, clear_voxels: bool = True):
-        """``(voxels [M, P, C], indices [M, D] zyx, num_per_voxel [M])``: views of the buffers."""
+        """``(voxels [M, P, C], indices [M, D] zyx, num_per_voxel [M])``."""
         return self._run(points, clear_voxels, False)
 
     def point_to_voxel_empty_mean(self, points, clear_voxels: bool = True):
@@ -206,7 +274,7 @@ class _Point2VoxelGPU(_Point2Voxel):
     _gpu = True
 
     def point_to_voxel_hash(self, points, clear_voxels: bool = True, empty_mean: bool = False, stream_int: int = 0):
-        """``(voxels [M, P, C], indices [M, D] zyx, num_per_voxel [M])`` on the GPU: views of the buffers."""
+        """``(voxels [M, P, C], indices [M, D] zyx, num_per_voxel [M])`` on the GPU."""
         return self._run(points, clear_voxels, empty_mean)
 
     @staticmethod
@@ -214,20 +282,16 @@ class _Point2VoxelGPU(_Point2Voxel):
                                    points_voxel_id, vsize: List[float], grid_size: List[int], grid_stride: List[int],
                                    coors_range: List[float], clear_voxels: bool = True, empty_mean: bool = False,
                                    stream_int: int = 0):
-        v, i, n = as_torch(voxels, "voxels"), as_torch(indices, "indices"), as_torch(num_per_voxel, "num_per_voxel")
-        m, point_voxel = voxelize_into(as_torch(points), v, i, n, vsize, grid_size, coors_range, clear_voxels,
-                                       empty_mean)
-        as_torch(points_voxel_id, "points_voxel_id").copy_(point_voxel)
-        wrap = _wrap_for(_tv())
-        return wrap(v[:m]), wrap(i[:m]), wrap(n[:m])
+        return _static_call(points, voxels, indices, num_per_voxel, points_voxel_id, vsize, grid_size, coors_range,
+                            clear_voxels, empty_mean)
 
     @property
     def hashdata(self):
-        return self._wrap(torch.empty(0, 2, dtype=torch.int64, device=self._voxels.device))
+        return self._wrap(torch.empty(0, 2, dtype=torch.int64, device=self._buffers.device))
 
     @property
     def point_indice_data(self):
-        return self._wrap(torch.empty(0, dtype=torch.int64, device=self._voxels.device))
+        return self._wrap(torch.empty(0, dtype=torch.int64, device=self._buffers.device))
 
 
 def _generator(base: type, ndim: int, name: str) -> type:

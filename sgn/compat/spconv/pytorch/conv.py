@@ -23,9 +23,9 @@ from torch.nn import init
 from sgn.compat.spconv.core import ConvAlgo
 from sgn.compat.spconv.errors import require, unsupported
 from sgn.compat.spconv.pytorch import ops
-from sgn.compat.spconv.pytorch.core import IndiceData, SparseConvTensor, expand_nd
+from sgn.compat.spconv.pytorch.core import IndiceData, SparseConvTensor, assume_sites, expand_nd
 from sgn.compat.spconv.pytorch.modules import SparseModule
-from sgn.sparse.conv import conv_with_map
+from sgn.sparse.conv import conv_with_map, eager_under_dynamo
 from sgn.sparse.geometry import lift
 from sgn.sparse.kernel_maps import strided_kernel_map, subm_kernel_map
 
@@ -53,8 +53,9 @@ class SparseConvolution(SparseModule):
         super().__init__(name=name)
         if ndim > 3:
             raise unsupported(f"{ndim}D convolution (SparseConv{ndim}d and co.; 1D-3D are supported)")
-        if groups != 1:
-            raise unsupported("grouped sparse convolution (groups != 1; spconv does not either)")
+        # spconv 2.3 asserts this too (its message); grouped convs exist in neither
+        require(groups == 1, f"don't support groups for now (groups={groups}: neither spconv 2.3 nor sgn has grouped "
+                             "sparse convolution)")
         if not _no_activation(act_type):
             raise unsupported("fused activations (act_type)")
         self.ndim = ndim
@@ -120,6 +121,7 @@ class SparseConvolution(SparseModule):
                                               self.dilation, self.output_padding)
         return ops.get_conv_output_size(spatial_shape, self.kernel_size, self.stride, self.padding, self.dilation)
 
+    @eager_under_dynamo  # torch.compile steps over the map cache; torch.export traces it
     def forward(self, input: SparseConvTensor, add_input: Optional[SparseConvTensor] = None) -> SparseConvTensor:
         require(isinstance(input, SparseConvTensor), f"expected a SparseConvTensor, got {type(input).__name__}")
         require(len(input.spatial_shape) == self.ndim,
@@ -159,8 +161,8 @@ class SparseConvolution(SparseModule):
             y = x.derive(conv_with_map(x.features, self._weight_kio(), self.bias, kmap))
             self._record(indice_dict, input, input.indices, out_spatial_shape, kmap=kmap)
         else:
-            rec = strided_kernel_map(x, k, s, p, d, output_padding=lift(self.output_padding, 0)
-                                     if self.transposed else None, out_shape=out_spatial_shape)
+            rec = assume_sites(strided_kernel_map(x, k, s, p, d, output_padding=lift(self.output_padding, 0)
+                                                  if self.transposed else None, out_shape=out_spatial_shape))
             y = x.derive(conv_with_map(x.features, self._weight_kio(), self.bias, rec.kmap), rec.out_coords,
                          rec.out_shape, rec.out_token)
             if self.record_voxel_count:

@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any, List, Optional, Sequence, Union
 
 import torch
+import torch.utils._pytree as pytree
 
 from sgn.compat.spconv.core import ConvAlgo
 from sgn.compat.spconv.errors import require, unsupported
@@ -56,6 +57,17 @@ class IndiceData:
 
 
 ImplicitGemmIndiceData = IndiceData  # one kind of data here, whatever the algo
+
+
+def assume_sites(rec: ConvRecord) -> ConvRecord:
+    """Under torch.export / torch.compile, a strided layer's output site count (data-dependent) is
+    taken as >= 1, asserted when the graph runs: the BatchNorm1d that spconv networks put after
+    such a layer tests its input for emptiness, which a traced graph cannot do on an unknown count.
+    (An exported network therefore refuses a frame whose strided layer keeps no site; eager runs
+    take any frame.)"""
+    if torch.compiler.is_compiling():
+        torch._check(rec.out_coords.shape[0] >= 1)
+    return rec
 
 
 def expand_nd(ndim: int, val) -> List[int]:
@@ -182,6 +194,11 @@ class SparseConvTensor:
     def minus(self) -> "SparseConvTensor":
         return self.replace_feature(-self._features)
 
+    def sparse_rows(self):
+        """The tensors with a row per site (features, indices): what torch.compile marks dynamic
+        around a sparse layer (sgn.sparse.conv.eager_under_dynamo)."""
+        return self._features, self._indices
+
     def find_indice_pair(self, key) -> Optional[IndiceData]:
         if key is None:
             return None
@@ -232,6 +249,27 @@ class SparseConvTensor:
         out.indice_dict = indice_dict
         out._maps, out._token, out._grid_coords = y.kernel_maps, y.coord_token, y.grid_coords
         return out
+
+
+def _flatten(t: SparseConvTensor):
+    return [t.features, t.indices], (tuple(t.spatial_shape), t.batch_size)
+
+
+def _flatten_with_keys(t: SparseConvTensor):
+    return [(pytree.GetAttrKey("features"), t.features), (pytree.GetAttrKey("indices"), t.indices)], \
+        (tuple(t.spatial_shape), t.batch_size)
+
+
+def _unflatten(children, context) -> SparseConvTensor:
+    return SparseConvTensor(children[0], children[1], list(context[0]), context[1])
+
+
+# A SparseConvTensor can be an input or output of torch.export / AOTInductor / torch.compile: it
+# flattens to (features, indices) with (spatial_shape, batch_size) as static context. (The kernel
+# maps and indice_dict stay with the Python object: a rebuilt tensor starts with none.)
+pytree.register_pytree_node(SparseConvTensor, _flatten, _unflatten,
+                            serialized_type_name="sgn.compat.spconv.SparseConvTensor",
+                            flatten_with_keys_fn=_flatten_with_keys)
 
 
 def scatter_nd(indices: torch.Tensor, updates: torch.Tensor, shape: List[int]) -> torch.Tensor:

@@ -8,6 +8,7 @@ from collections import OrderedDict
 
 import torch
 from torch import nn
+from torch.fx.experimental.symbolic_shapes import guard_or_true
 
 from sgn.compat.spconv.pytorch.core import SparseConvTensor
 
@@ -92,7 +93,9 @@ class SparseSequential(SparseModule):
             if is_spconv_module(module):
                 input = module(input)
             elif isinstance(input, SparseConvTensor):
-                if input.indices.shape[0] != 0:
+                # traced (torch.export / compile) with an unknown count: the layer runs, which on
+                # no rows gives what skipping it gives in eval (no rows)
+                if guard_or_true(input.indices.shape[0] != 0):
                     input = input.replace_feature(module(input.features))
             else:
                 input = module(input)

@@ -16,8 +16,9 @@ import torch
 from sgn.compat.spconv.core import ConvAlgo
 from sgn.compat.spconv.errors import require, unsupported
 from sgn.compat.spconv.pytorch import ops
-from sgn.compat.spconv.pytorch.core import IndiceData, SparseConvTensor, expand_nd
+from sgn.compat.spconv.pytorch.core import IndiceData, SparseConvTensor, assume_sites, expand_nd
 from sgn.compat.spconv.pytorch.modules import SparseModule
+from sgn.sparse.conv import eager_under_dynamo
 from sgn.sparse.geometry import lift
 from sgn.sparse.kernel_maps import strided_kernel_map, subm_kernel_map
 from sgn.sparse.pool import global_avg_pool, global_max_pool, map_pool
@@ -52,6 +53,7 @@ class _Pool(SparseModule):
     def get_max_num_voxels(self) -> Optional[torch.Tensor]:
         return getattr(self, _MAX_NUM_VOXELS_DURING_TRAINING, None)
 
+    @eager_under_dynamo  # torch.compile steps over the map cache; torch.export traces it
     def forward(self, input: SparseConvTensor) -> SparseConvTensor:
         require(isinstance(input, SparseConvTensor), f"expected a SparseConvTensor, got {type(input).__name__}")
         require(len(input.spatial_shape) == self.ndim,
@@ -67,7 +69,7 @@ class _Pool(SparseModule):
         else:
             out_shape = ops.get_conv_output_size(input.spatial_shape, self.kernel_size, self.stride, self.padding,
                                                  self.dilation)
-            rec = strided_kernel_map(x, k, s, p, d, out_shape=out_shape)
+            rec = assume_sites(strided_kernel_map(x, k, s, p, d, out_shape=out_shape))
             y = x.derive(map_pool(x.features, rec.kmap, self.mode), rec.out_coords, rec.out_shape, rec.out_token)
             data = dict(record=rec)
             if self.record_voxel_count:

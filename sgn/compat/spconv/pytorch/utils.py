@@ -15,7 +15,7 @@ from typing import List, Union
 import torch
 
 from sgn.compat.spconv.errors import require
-from sgn.compat.spconv.utils import calc_meta_data, voxelize_into
+from sgn.compat.spconv.utils import VoxelBuffers, calc_meta_data
 
 
 class PointToVoxel:
@@ -31,12 +31,21 @@ class PointToVoxel:
         self.num_point_features = num_point_features
         self.max_num_voxels = max_num_voxels
         self.max_num_points_per_voxel = max_num_points_per_voxel
-        self.voxels = torch.zeros([max_num_voxels, max_num_points_per_voxel, num_point_features], dtype=torch.float32,
-                                  device=self.device)
-        self.indices = torch.zeros([max_num_voxels, self.ndim], dtype=torch.int32, device=self.device)
-        self.num_per_voxel = torch.zeros([max_num_voxels], dtype=torch.int32, device=self.device)
+        self._buffers = VoxelBuffers(max_num_voxels, max_num_points_per_voxel, num_point_features, self.ndim,
+                                     self.device)
         self.point_indice_data = torch.Tensor()
-        self._rows_used = 0
+
+    @property
+    def voxels(self) -> torch.Tensor:
+        return self._buffers.full()[0]
+
+    @property
+    def indices(self) -> torch.Tensor:
+        return self._buffers.full()[1]
+
+    @property
+    def num_per_voxel(self) -> torch.Tensor:
+        return self._buffers.full()[2]
 
     @property
     def hashdata(self) -> torch.Tensor:
@@ -55,11 +64,11 @@ class PointToVoxel:
         require(isinstance(pc, torch.Tensor), f"pc must be a torch tensor, got {type(pc).__name__}")
         require(pc.device.type == self.device.type, "your pc device is wrong")
         with torch.no_grad():
-            m, pc_voxel_id = voxelize_into(pc, self.voxels, self.indices, self.num_per_voxel, self.vsize,
-                                           self.grid_size, self.coors_range, clear_voxels, empty_mean,
-                                           self._rows_used)
-        self._rows_used = m if clear_voxels else max(self._rows_used, m)
-        return (self.voxels[:m].clone(), self.indices[:m].clone(), self.num_per_voxel[:m].clone(), pc_voxel_id)
+            voxels, indices, num, pc_voxel_id = self._buffers.run(pc, self.vsize, self.grid_size, self.coors_range,
+                                                                  clear_voxels, empty_mean)
+        if not clear_voxels:  # views of the buffers: spconv returns copies
+            voxels, indices, num = voxels.clone(), indices.clone(), num.clone()
+        return voxels, indices, num, pc_voxel_id
 
 
 def gather_features_by_pc_voxel_id(seg_res_features: torch.Tensor, pc_voxel_id: torch.Tensor,
