@@ -10,6 +10,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import torch
@@ -460,3 +461,21 @@ def test_fixture_script_matches_the_recorded_file():
     """The recorded outputs come from the script in this repository, for these layers."""
     assert REAL["version"] == "2.3.8"
     assert list(REAL["layers"]) == [name for name, *_ in fixtures.LAYERS]
+
+
+def test_indice_keys_flow_along_the_lineage_as_in_spconv():
+    """Each layer's output carries the keys spconv 2.3.8 gives it (recorded layer by layer in six
+    networks and a set of single layers; where spconv's CPU build stops, up to there)."""
+    import json
+
+    from tests.compat.spconv_key_cases import NETWORKS, layer_keys, network_keys
+
+    recorded = json.loads((Path(__file__).resolve().parent / "data" / "spconv_2.3.8_indice_keys.json").read_text())
+    assert layer_keys(spconv) == recorded["layers"]
+    for name in NETWORKS:
+        theirs = recorded["networks"][name]
+        ours = network_keys(spconv, name)
+        if theirs and theirs[-1][0] == "ERROR":  # spconv's CPU build stopped there (no bias on its CPU)
+            theirs = theirs[:-1]
+            ours = ours[: len(theirs)]
+        assert ours == theirs, name
