@@ -8,6 +8,10 @@
 #   5. inference latency of SGN-S / SGN-L / SGN-T at batch 1, float32 and bf16 autocast
 #   6. deploy on CUDA: sgn_tiny eager / torch.compile / AOTInductor package (export on the GPU;
 #      outputs checked against eager, latency side by side)
+#   7. every CUDA conv path (implicit GEMM, fused, im2col + cuBLAS) on the layer shapes of the GPU
+#      model (SGN-L / SGN-S, SECOND-, CenterPoint-, U-Net-style backbones, spconv's benchmark net;
+#      fp32, tf32, bf16, fp16), measured against benchmarks/results/gpu_model.json's predictions,
+#      and the SGN-L training step with each path forced under fp32, bf16 and fp16 autocast
 # JSON, logs and a summary table go to $OUT (default benchmarks/results/device). Exits non-zero
 # when the build or a test fails (the benchmarks still run, so one call gives every number).
 #   bash benchmarks/device_check.sh            PYTHON=python3 MAX_JOBS=16 by default
@@ -65,6 +69,10 @@ step "deploy (CUDA): eager / torch.compile / AOTInductor package"
 timeout 150 "$PY" benchmarks/bench_deploy.py --device cuda --config sgn_tiny --repeats 10 \
   --json "$OUT/deploy_cuda_sgn_tiny.json" 2>&1 | tail -12
 [ "${PIPESTATUS[0]}" -eq 0 ] || { status=1; echo "device_check: deploy (sgn_tiny) FAILED"; }
+
+step "CUDA conv paths on the model's layers; the SGN-L step per path (fp32, bf16, fp16)"
+timeout 360 "$PY" benchmarks/bench_conv_paths.py --repeats 3 --out "$OUT/conv_paths.json" 2>&1 | tee "$OUT/conv_paths.txt"
+[ "${PIPESTATUS[0]}" -eq 0 ] || { status=1; echo "device_check: conv paths FAILED (or the implicit GEMM differs)"; }
 
 step "summary"
 "$PY" benchmarks/device_summary.py "$OUT" | tee "$OUT/summary.txt"
