@@ -191,3 +191,29 @@ def test_exported_network_refuses_a_frame_whose_strided_layer_keeps_no_site():
         assert model(*lone).shape == (0, 4)
         with pytest.raises(RuntimeError):
             ep.module()(*lone)
+
+
+def test_points_to_bev_with_the_voxelisation_in_the_exported_graph():
+    """A deployment that takes the raw scan: sgn.sparse.voxelize (the op of spconv's generators)
+    inside the exported graph, the voxel count data-dependent, then a SECOND backbone."""
+    from sgn.sparse.voxelize import voxelize
+    from tests.compat.voxel_cases import lidar_scan
+
+    class PointsToBEV(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+
+        def forward(self, points):
+            v = voxelize(points, [0.4, 0.4, 0.1], [0, -16, -3, 32, 16, 1], 5, 4000, axes_order="zyx")
+            feats = v.voxels.sum(1) / v.num_points[:, None].clamp(min=1).to(v.voxels.dtype)  # OpenPCDet's MeanVFE
+            coords = torch.cat([torch.zeros_like(v.coords[:, :1]), v.coords], 1)
+            return self.net(spconv.SparseConvTensor(feats, coords, [40, 80, 80], 1))
+
+    model = PointsToBEV(build("second").net).eval()
+    n = torch.export.Dim("points", min=1, max=1 << 22)
+    with torch.no_grad():
+        ep = torch.export.export(model, (lidar_scan(16, 600, seed=1),), dynamic_shapes=({0: n},), strict=False)
+        for seed, (beams, az) in enumerate([(32, 900), (8, 300)]):
+            scan = lidar_scan(beams, az, seed=2 + seed)
+            assert torch.equal(ep.module()(scan), model(scan))

@@ -61,10 +61,11 @@ ImplicitGemmIndiceData = IndiceData  # one kind of data here, whatever the algo
 
 def assume_sites(rec: ConvRecord) -> ConvRecord:
     """Under torch.export / torch.compile, a strided layer's output site count (data-dependent) is
-    taken as >= 1, asserted when the graph runs: the BatchNorm1d that spconv networks put after
-    such a layer tests its input for emptiness, which a traced graph cannot do on an unknown count.
-    (An exported network therefore refuses a frame whose strided layer keeps no site; eager runs
-    take any frame.)"""
+    taken as >= 1, asserted when the graph runs, as is the site count of a SparseConvTensor made
+    in the traced code (from a voxeliser's output, say): the BatchNorm1d that spconv networks put
+    after a layer tests its input for emptiness, which a traced graph cannot do on an unknown
+    count. (An exported network therefore refuses a frame with no site, or whose strided layer
+    keeps none; eager runs take any frame.)"""
     if torch.compiler.is_compiling():
         torch._check(rec.out_coords.shape[0] >= 1)
     return rec
@@ -115,6 +116,8 @@ class SparseConvTensor:
             raise unsupported("int8 / quantized sparse tensors")
         if ndim > 3:
             raise unsupported(f"{ndim}D sparse tensors (1D, 2D and 3D are supported)")
+        if torch.compiler.is_compiling():  # traced with a data-dependent count: see assume_sites
+            torch._check(features.shape[0] >= 1)
         self._features = features
         self._indices = indices
         self.spatial_shape = [int(v) for v in spatial_shape]
