@@ -63,6 +63,22 @@ VoxelGrid check_voxelize_args(const at::Tensor& points, at::ArrayRef<double> vox
 // (voxels [M, P, C], coords [M, D] int32, num_points [M] int32, point_voxel [N] int64)
 using VoxelizeResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
 
+// A device's voxelize op: the arguments checked, the points made contiguous, and
+// impl.template operator()<T, V>(points, grid, vdtype) run for the points' dtype T and the voxels'
+// V (float or double). Both devices' entry points are this.
+template <typename Impl>
+VoxelizeResult run_voxelize(const at::Tensor& points, at::ArrayRef<double> voxel_size, at::ArrayRef<double> range_min,
+                            at::IntArrayRef grid_size, at::IntArrayRef point_axes, int64_t max_voxels,
+                            int64_t max_points, c10::optional<at::ScalarType> voxel_dtype, const Impl& impl) {
+  const VoxelGrid g = check_voxelize_args(points, voxel_size, range_min, grid_size, point_axes, max_voxels,
+                                          max_points, voxel_dtype);
+  const auto p = points.contiguous();
+  const auto vdtype = voxel_dtype.value_or(p.scalar_type());
+  const bool pd = p.scalar_type() == at::kDouble, vd = vdtype == at::kDouble;
+  if (pd) return vd ? impl.template run<double, double>(p, g, vdtype) : impl.template run<double, float>(p, g, vdtype);
+  return vd ? impl.template run<float, double>(p, g, vdtype) : impl.template run<float, float>(p, g, vdtype);
+}
+
 VoxelizeResult voxelize_cpu(const at::Tensor& points, at::ArrayRef<double> voxel_size, at::ArrayRef<double> range_min,
                             at::IntArrayRef grid_size, at::IntArrayRef point_axes, int64_t max_voxels,
                             int64_t max_points, bool empty_mean, c10::optional<at::ScalarType> voxel_dtype);

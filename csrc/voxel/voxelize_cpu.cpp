@@ -1,7 +1,6 @@
 // Hard voxelisation on the CPU: one sequential pass numbers the voxels by first point and fills
 // them (the order is the definition); the coordinates and means after it run in parallel, each
 // voxel written by one thread, so the result is the same for any thread count.
-#include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
@@ -98,24 +97,23 @@ VoxelizeResult voxelize_impl(const at::Tensor& points, const VoxelGrid& g, int64
   return {voxels, coords, num, point_voxel};
 }
 
+// The op's kernels for the points' dtype T and the voxels' V (run_voxelize picks them).
+struct Impl {
+  int64_t max_voxels, max_points;
+  bool empty_mean;
+  template <typename T, typename V>
+  VoxelizeResult run(const at::Tensor& p, const VoxelGrid& g, at::ScalarType vdtype) const {
+    return voxelize_impl<T, V>(p, g, max_voxels, max_points, empty_mean, vdtype);
+  }
+};
+
 }  // namespace
 
 VoxelizeResult voxelize_cpu(const at::Tensor& points, at::ArrayRef<double> voxel_size, at::ArrayRef<double> range_min,
                             at::IntArrayRef grid_size, at::IntArrayRef point_axes, int64_t max_voxels,
                             int64_t max_points, bool empty_mean, c10::optional<at::ScalarType> voxel_dtype) {
-  const VoxelGrid g = check_voxelize_args(points, voxel_size, range_min, grid_size, point_axes, max_voxels,
-                                          max_points, voxel_dtype);
-  const auto p = points.contiguous();
-  const auto vdtype = voxel_dtype.value_or(p.scalar_type());
-  VoxelizeResult out;
-  AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "voxelize", [&] {
-    using T = scalar_t;
-    if (vdtype == at::kFloat)
-      out = voxelize_impl<T, float>(p, g, max_voxels, max_points, empty_mean, vdtype);
-    else
-      out = voxelize_impl<T, double>(p, g, max_voxels, max_points, empty_mean, vdtype);
-  });
-  return out;
+  return run_voxelize(points, voxel_size, range_min, grid_size, point_axes, max_voxels, max_points, voxel_dtype,
+                      Impl{max_voxels, max_points, empty_mean});
 }
 
 }  // namespace sgn

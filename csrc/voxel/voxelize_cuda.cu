@@ -2,7 +2,6 @@
 // voxel's points in input order), deterministic: a hash table keeps each voxel's smallest point
 // index (atomicMin), the first points' ranks (a cumulative sum) number the voxels, and a stable
 // sort of the points by voxel gives each point its place. One sync, for the voxel count.
-#include <ATen/Dispatch.h>
 #include <torch/library.h>
 
 #include "common/cuda_launch.cuh"
@@ -128,25 +127,24 @@ VoxelizeResult voxelize_impl(const at::Tensor& points, const VoxelGrid& g, int64
   return {voxels, coords, num, point_voxel};
 }
 
+// The op's kernels for the points' dtype T and the voxels' V (run_voxelize picks them).
+struct Impl {
+  int64_t max_voxels, max_points;
+  bool empty_mean;
+  template <typename T, typename V>
+  VoxelizeResult run(const at::Tensor& p, const VoxelGrid& g, at::ScalarType vdtype) const {
+    return voxelize_impl<T, V>(p, g, max_voxels, max_points, empty_mean, vdtype);
+  }
+};
+
 }  // namespace
 
 VoxelizeResult voxelize_cuda(const at::Tensor& points, at::ArrayRef<double> voxel_size, at::ArrayRef<double> range_min,
                              at::IntArrayRef grid_size, at::IntArrayRef point_axes, int64_t max_voxels,
                              int64_t max_points, bool empty_mean, c10::optional<at::ScalarType> voxel_dtype) {
-  const VoxelGrid g = check_voxelize_args(points, voxel_size, range_min, grid_size, point_axes, max_voxels,
-                                          max_points, voxel_dtype);
   const c10::cuda::CUDAGuard guard(points.device());
-  const auto p = points.contiguous();
-  const auto vdtype = voxel_dtype.value_or(p.scalar_type());
-  VoxelizeResult out;
-  AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "voxelize", [&] {
-    using T = scalar_t;
-    if (vdtype == at::kFloat)
-      out = voxelize_impl<T, float>(p, g, max_voxels, max_points, empty_mean, vdtype);
-    else
-      out = voxelize_impl<T, double>(p, g, max_voxels, max_points, empty_mean, vdtype);
-  });
-  return out;
+  return run_voxelize(points, voxel_size, range_min, grid_size, point_axes, max_voxels, max_points, voxel_dtype,
+                      Impl{max_voxels, max_points, empty_mean});
 }
 
 }  // namespace sgn
