@@ -525,7 +525,7 @@ at::Tensor implicit_conv_forward(const at::Tensor& x, const at::Tensor& weight, 
   auto out = at::empty({n_out, cout}, x.options());
   if (n_out == 0 || cout == 0) return out;
   if (cin == 0 || K == 0) return bias.defined() ? out.copy_(bias.expand({n_out, cout})) : out.zero_();
-  const at::Tensor order = K > 1 && n_out > kBM ? rows_by_offset_mask(nbr) : at::Tensor();
+  const at::Tensor order = K > 1 && n_out >= implicit_sort_rows() ? rows_by_offset_mask(nbr) : at::Tensor();
   const int32_t* ord = order.defined() ? order.data_ptr<int32_t>() : nullptr;
   const ForwardArgs a{x, weight, bias, nbr, reverse, out};
   const auto st = x.scalar_type();

@@ -2,7 +2,8 @@
 // every weight-gradient element is summed by one thread (or one GEMM) in a fixed order; no
 // float atomics anywhere, and the input gradient is the forward over the transposed map.
 // Which path a conv takes: cuda_conv_path (implicit_gemm.h).
-//   implicit GEMM (auto for Cin, Cout >= 8): implicit_gemm_cuda.cu, shared-memory tiles,
+//   implicit GEMM (auto for Cin, Cout >= 8: 16-bit at any size, float32 / 64 from 4096 rows):
+//     implicit_gemm_cuda.cu, shared-memory tiles,
 //     register-blocked FMA or tensor cores;
 //   fused path (narrower convs): one thread per output element (conv_rules.h: fused_output);
 //     the weight gradient as partials per fixed chunk of kDeviceGradChunk rows (wgrad_partial),
@@ -73,9 +74,10 @@ void check_cuda_algo(int64_t algo) {
               "sgn: conv algo must be 0-4 or 6 (implicit GEMM) on CUDA (5, blocked, is CPU only), got ", algo);
 }
 
-CudaConvPath conv_path(const at::Tensor& x, int64_t cin, int64_t cout, int64_t K, int64_t centre, int64_t algo) {
+CudaConvPath conv_path(const at::Tensor& x, int64_t n_out, int64_t cin, int64_t cout, int64_t K, int64_t centre,
+                       int64_t algo) {
   const bool sixteen_bit = x.scalar_type() == at::kHalf || x.scalar_type() == at::kBFloat16;
-  return cuda_conv_path(cin, cout, K, centre, algo, sixteen_bit, sixteen_bit && cuda_tensor_cores());
+  return cuda_conv_path(n_out, cin, cout, K, centre, algo, sixteen_bit, sixteen_bit && cuda_tensor_cores());
 }
 
 }  // namespace
@@ -89,7 +91,7 @@ at::Tensor conv_forward_cuda(const at::Tensor& x, const at::Tensor& weight, cons
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = weight.size(1), cout = weight.size(2);
   at::Tensor b;
   if (bias.has_value() && bias->defined()) b = bias->contiguous();
-  const CudaConvPath path = conv_path(x, cin, cout, K, centre, algo);
+  const CudaConvPath path = conv_path(x, n_out, cin, cout, K, centre, algo);
   if (path == CudaConvPath::kImplicit) return implicit_conv_forward(x, weight, b, nbr, reverse);
   if (path == CudaConvPath::kGemm)
     return im2col_forward(x, weight, b, n_out, centre, reverse, [&](at::Tensor& col, int64_t r0, bool rev) {
@@ -111,7 +113,7 @@ at::Tensor conv_weight_grad_cuda(const at::Tensor& x, const at::Tensor& grad_out
   const c10::cuda::CUDAGuard guard(x.device());
   if (check_map) check_map_entries_on_device(nbr, x.size(0), "features have " + std::to_string(x.size(0)) + " rows");
   const int64_t n_out = nbr.size(0), K = nbr.size(1), cin = x.size(1), cout = grad_out.size(1);
-  const CudaConvPath path = conv_path(x, cin, cout, K, centre, algo);
+  const CudaConvPath path = conv_path(x, n_out, cin, cout, K, centre, algo);
   if (path == CudaConvPath::kImplicit) return implicit_conv_weight_grad(x, grad_out, nbr);
   if (path == CudaConvPath::kGemm)
     return im2col_weight_grad(x, grad_out, K, centre, [&](at::Tensor& col, int64_t r0, bool rev) {

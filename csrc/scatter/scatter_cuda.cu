@@ -52,7 +52,10 @@ Groups group_rows(const at::Tensor& index, int64_t dim_size) {
              reinterpret_cast<unsigned long long*>(counts.data_ptr<int64_t>()), index.numel(), dim_size);
   auto ptr = at::zeros({dim_size + 1}, index.options());
   ptr.narrow(0, 1, dim_size).copy_(counts.cumsum(0));
-  return {ptr, std::get<1>(index.sort(/*stable=*/true, 0, false))};
+  // 32-bit keys when the slots fit: the same stable order in half the radix passes of 64-bit keys
+  // (the sort is most of a scatter's time on a GPU: benchmarks/gpu_model.py)
+  const at::Tensor keys = dim_size <= INT32_MAX ? index.to(at::kInt) : index;
+  return {ptr, std::get<1>(keys.sort(/*stable=*/true, 0, false))};
 }
 
 template <typename scalar_t>

@@ -125,7 +125,15 @@ class StackPool {
   // the most stacks mapped at once since the last call (the runtime's own tests bound it)
   static int64_t take_peak() { return (int64_t)peak().exchange(mapped()); }
   ~StackPool() {
-    for (auto& s : free_) munmap(s.lo - page(), kStackBytes + page()), --mapped();
+    for (auto& s : free_) {
+#ifdef SGN_SIM_ASAN
+      // an abandoned fiber's frames left its stack's shadow poisoned: a later mapping at the same
+      // addresses would inherit it
+      if (s.dirty) ASAN_UNPOISON_MEMORY_REGION(s.lo, kStackBytes);
+#endif
+      munmap(s.lo - page(), kStackBytes + page());
+      --mapped();
+    }
   }
 
  private:
@@ -148,6 +156,11 @@ class StackPool {
       throw std::runtime_error(std::string("CUDA simulation: cannot map a fiber stack: ") + std::strerror(errno) +
                                " (" + std::to_string(mapped()) + " stacks mapped)");
     mprotect(m, page(), PROT_NONE);  // a stack overflow faults instead of writing over another stack
+#ifdef SGN_SIM_ASAN
+    // a new mapping can land where an earlier launch's stacks were, whose shadow still holds the
+    // poisoned frames of fibers that never returned (their fiber_main): start clean
+    ASAN_UNPOISON_MEMORY_REGION((char*)m + page(), kStackBytes);
+#endif
     return Stack{(char*)m + page(), false};
   }
   std::vector<Stack> free_;

@@ -18,6 +18,14 @@ def sim_library():
 
 
 @pytest.fixture(autouse=True)
+def implicit_gemm_on_small_inputs(monkeypatch):
+    """The implicit GEMM's row thresholds (csrc/conv/implicit_gemm.h) at one tile: auto takes it,
+    and sorts the rows by offset mask, on the small inputs a simulation can afford."""
+    monkeypatch.setenv("SGN_CUDA_IMPLICIT_MIN_ROWS", str(sim.IMPLICIT_ROWS))
+    monkeypatch.setenv("SGN_CUDA_IMPLICIT_SORT_ROWS", str(sim.IMPLICIT_ROWS))
+
+
+@pytest.fixture(autouse=True)
 def clean_device(sim_library):
     sim.reset_device()
     sim.configure(sim.Mode())

@@ -135,6 +135,7 @@ def route_sparse_ops(monkeypatch, lib=None) -> None:
 
 
 CUDA_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)  # what the CUDA kernels dispatch on
+IMPLICIT_ROWS = 64  # the implicit GEMM's row thresholds in the simulation's tests (conftest.py)
 
 
 def exercise_every_kernel(lib=None, dtypes=CUDA_DTYPES) -> None:

@@ -198,9 +198,23 @@ CONV_PARAMS = [(*case, dt) for case in CONV_CASES for dt in DTYPES
 
 
 def implicit_path(cin, cout, kernel, algo) -> bool:
-    """Whether the CUDA conv takes the implicit GEMM (csrc/conv/implicit_gemm.h: cuda_conv_path)."""
+    """Whether the CUDA conv takes the implicit GEMM (csrc/conv/implicit_gemm.h: cuda_conv_path;
+    the cases have more rows than the tests' row threshold, conftest.py)."""
     k = sp.geometry.triple(kernel, "k")
     return algo == 6 or (algo == 0 and min(cin, cout) >= 8 and k != (1, 1, 1))
+
+
+@pytest.mark.parametrize("cin,cout,bn", [(16, 16, 16), (48, 40, 64)])
+def test_auto_keeps_small_float32_convs_on_the_fused_kernel(monkeypatch, cin, cout, bn):
+    """Below SGN_CUDA_IMPLICIT_MIN_ROWS rows auto keeps float32 on the fused kernel, whatever the
+    width (a few FMA tiles would leave a GPU idle); from it on, the implicit GEMM."""
+    x, w, b, go, nbr = conv_case(cin, cout, 3, torch.float32, seed=2, shape=(6, 6, 5))
+    for rows, kernel in ((nbr.shape[0] + 1, "sgn::fused_forward_kernel<float>"),
+                         (nbr.shape[0], f"sgn::implicit_forward_fma_kernel<float, {bn}>")):
+        monkeypatch.setenv("SGN_CUDA_IMPLICIT_MIN_ROWS", str(rows))
+        sim.reset_counts()
+        GPU().conv_forward(x, w, b, nbr, 13)
+        assert sim.sites()[kernel] == 1
 
 
 @pytest.mark.parametrize("cin,cout,kernel,algo,host_algo,dtype", CONV_PARAMS, ids=str)
