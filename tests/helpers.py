@@ -159,3 +159,14 @@ def write_config(cfg: dict, path: Path) -> Path:
     """``cfg`` as YAML at ``path``."""
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path
+
+
+def run_python(code: str) -> str:
+    """``code`` run by this Python in a fresh process at the repository root: its stdout (the test
+    fails with its stderr when it fails)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout

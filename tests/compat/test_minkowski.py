@@ -7,7 +7,6 @@ conv in 4D), ``gradcheck`` in float64, and ME's coordinate-manager rules one by 
 from __future__ import annotations
 
 import itertools
-import subprocess
 import sys
 import textwrap
 
@@ -17,7 +16,7 @@ import torch.nn.functional as F
 
 import sgn.compat.MinkowskiEngine as ME
 from tests.compat import make_minkowski_fixtures as fixtures
-from tests.helpers import REPO
+from tests.helpers import run_python
 
 
 
@@ -803,10 +802,7 @@ print("OK", ME.__version__, ME.SparseTensor.__module__, BasicBlock.__module__, M
 
 
 def _run(before: str) -> str:
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(INSTALL.format(before=before))], cwd=REPO,
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return proc.stdout
+    return run_python(textwrap.dedent(INSTALL.format(before=before)))
 
 
 def test_install_makes_minkowskiengine_imports_resolve_here():

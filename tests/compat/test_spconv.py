@@ -7,7 +7,6 @@ pooling, tables, install() and what raises NotImplementedError."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -20,7 +19,7 @@ import sgn.compat.spconv as spconv
 import sgn.sparse as sp
 from tests.compat import make_spconv_fixtures as fixtures
 from tests.compat.spconv_nets import SparseUNet, VoxelBackbone8x, fill_parameters
-from tests.helpers import REPO
+from tests.helpers import run_python
 
 REAL = torch.load(fixtures.OUT, weights_only=True)
 
@@ -436,10 +435,7 @@ print("OK", spconv.__version__, sps.SparseConvTensor.__module__, ConvAlgo.Native
 
 
 def _run(before: str) -> str:
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(INSTALL.format(before=before))], cwd=REPO,
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return proc.stdout
+    return run_python(textwrap.dedent(INSTALL.format(before=before)))
 
 
 def test_install_makes_spconv_and_torch_scatter_imports_resolve_here():
