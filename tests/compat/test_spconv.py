@@ -8,6 +8,7 @@ pooling, tables, install() and what raises NotImplementedError."""
 from __future__ import annotations
 
 import sys
+import copy
 import textwrap
 from pathlib import Path
 
@@ -475,3 +476,38 @@ def test_indice_keys_flow_along_the_lineage_as_in_spconv():
             theirs = theirs[:-1]
             ours = ours[: len(theirs)]
         assert ours == theirs, name
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16], ids=str)
+def test_half_precision_on_the_cpu_runs_under_autocast_and_cast_networks(dtype):
+    """spconv users call autocast: under CPU autocast the convs run in its dtype; a network cast to
+    float16 / bfloat16 runs in that dtype (float16 computed in float32, rounded once); features and
+    weights of different dtypes outside autocast are refused, naming both and the cast to make."""
+    from tests.compat.spconv_nets import VoxelBackbone8x, fill_parameters
+
+    net = VoxelBackbone8x(spconv, 4, 8).eval()
+    fill_parameters(net, 0)
+    g = torch.Generator().manual_seed(0)
+    flat = torch.randperm(2 * 41 * 24 * 24, generator=g)[:900]
+    coords = torch.stack([flat // (41 * 576), flat // 576 % 41, flat // 24 % 24, flat % 24], 1).int()
+    feats = torch.randn(900, 4, generator=g)
+    with torch.no_grad():
+        ref = net(spconv.SparseConvTensor(feats, coords, [41, 24, 24], 2))
+        with torch.autocast("cpu", dtype=dtype):
+            amp = net(spconv.SparseConvTensor(feats, coords, [41, 24, 24], 2))
+        cast = copy.deepcopy(net).to(dtype)(spconv.SparseConvTensor(feats.to(dtype), coords, [41, 24, 24], 2))
+    tol = 0.05 * ref.abs().max().item()
+    for got in (amp, cast):
+        assert got.dtype == dtype
+        assert (got.float() - ref).abs().max().item() < tol
+    with pytest.raises(ValueError, match=f"features are {dtype} but the weight is torch.float32: cast the features"):
+        net(spconv.SparseConvTensor(feats.to(dtype), coords, [41, 24, 24], 2))
+
+
+def test_float16_cpu_ops_are_float32_rounded_once():
+    nbr = sp.ops.subm_map(torch.tensor([[0, 0, 0, 0], [0, 0, 0, 1], [0, 1, 1, 1]], dtype=torch.int32), [2, 2, 2], 1,
+                          [3, 3, 3], [1, 1, 1])
+    x, w = torch.randn(3, 5), torch.randn(27, 5, 6)
+    got = sp.ops.conv_forward(x.half(), w.half(), None, nbr, 13)
+    want = sp.ops.conv_forward(x.half().float(), w.half().float(), None, nbr, 13).half()
+    assert got.dtype == torch.float16 and torch.equal(got, want)
