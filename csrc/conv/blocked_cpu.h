@@ -1,17 +1,22 @@
-// Register-blocked float32 kernels for the convolution's GEMM-sized cases (algo 5), the
-// gather fused into the GEMM: no copies of the gathered rows, no BLAS call per offset.
+// Register-blocked float32 kernels for the CPU convolution (algo 5, and what auto picks for
+// float32 convs whose Cout is a multiple of the vector width), the gather fused into the GEMM:
+// no copies of the gathered rows, no BLAS call per offset.
 //
-//   forward: out rows in fixed tiles; per offset, the tile's active pairs in blocks of MR
-//     rows x NV vectors, accumulated over Cin in registers, then added to the tile's rows
-//     (each row's offsets in order k = 0 .. K-1).
-//   weight gradient: the map's pairs grouped by offset once; gw[k] in blocks of MR input
-//     channels x NV vectors of outputs, each summed in registers over the offset's pairs in
-//     row order, 64 pairs at a time (their rows packed into panels first). Work items are
-//     (offset, channel group). Every element of gw has one fixed reduction order, so the
-//     result is the same for any thread count, without per-chunk partial sums.
+//   forward: out rows in fixed tiles; each tile's map rows are sorted into one list of active
+//     pairs per offset (a bit mask of each row's active offsets, walked bit by bit: no branch
+//     per (row, offset) to mispredict); per offset, the list in blocks of MR rows x NV vectors,
+//     accumulated over Cin in registers, then added to the tile's rows (each row's offsets in
+//     order k = 0 .. K-1, so its sum has one order whatever the blocking).
+//   weight gradient: the map's pairs grouped by offset once (in parallel over fixed row chunks,
+//     each offset's pairs in row order); gw[k] in blocks of MR input channels x NV vectors of
+//     outputs, each summed in registers over the offset's pairs in row order, 64 pairs at a time.
+//     Work items are (offset, channel group). Every element of gw has one fixed reduction order,
+//     so the result is the same for any thread count, without per-chunk partial sums.
 //
-// Vectors are GCC vector extensions of W floats (8: AVX2, 16: AVX-512); the kernels are
-// compiled per ISA (SGN_BLOCKED_VARIANT) and picked at run time.
+// MR depends on NV (narrow convs get taller blocks: more independent accumulators, each
+// weight or gradient vector used by more rows). Vectors are GCC vector extensions of W floats
+// (8: AVX2, 16: AVX-512); the kernels are compiled per ISA (SGN_BLOCKED_VARIANT) and picked at
+// run time.
 #pragma once
 
 #include <algorithm>
@@ -24,12 +29,15 @@
 namespace sgn {
 namespace blocked {
 
-// acc rows dst[r] (at column c0) += sum_ci src[r][ci] * w[ci, c0 ..]; w row stride ldw.
+// out rows o + rs[r] * ldo (r < MR) += x[js[r]] @ w, w [cin, NV * W] with row stride ldw.
 template <int W, int MR, int NV>
-inline __attribute__((always_inline)) void fwd_block(const float* const* src, float* const* dst, const float* w,
+inline __attribute__((always_inline)) void fwd_block(const float* x, int64_t ldx, const int32_t* js,
+                                                     const int32_t* rs, float* o, int64_t ldo, const float* w,
                                                      int64_t cin, int64_t ldw) {
   using V = typename VecOf<W>::type;
   V acc[MR][NV];
+  const float* src[MR];
+  for (int r = 0; r < MR; ++r) src[r] = x + (int64_t)js[r] * ldx;
   for (int r = 0; r < MR; ++r)
     for (int v = 0; v < NV; ++v) acc[r][v] = V{};
   for (int64_t ci = 0; ci < cin; ++ci) {
@@ -40,49 +48,55 @@ inline __attribute__((always_inline)) void fwd_block(const float* const* src, fl
       for (int v = 0; v < NV; ++v) acc[r][v] += xv * wv[v];
     }
   }
-  for (int r = 0; r < MR; ++r)
-    for (int v = 0; v < NV; ++v) storev<W>(dst[r] + W * v, loadv<W>(dst[r] + W * v) + acc[r][v]);
+  for (int r = 0; r < MR; ++r) {
+    float* d = o + (int64_t)rs[r] * ldo;
+    for (int v = 0; v < NV; ++v) storev<W>(d + W * v, loadv<W>(d + W * v) + acc[r][v]);
+  }
 }
 
-// gw rows r < MR (row stride ldg) += sum_p xp[p * ldx + r] * gp[p * ldgp ..]: the pairs'
-// input rows and output-gradient rows packed into panels (fixed strides, no pointer loads).
+// gw rows r < MR (row stride ldw) += sum_p x[cols[p], r] * g[rows[p], 0 .. NV * W): the pairs'
+// rows read in place (x and g already offset to the block's first channel / column).
 template <int W, int MR, int NV>
-inline __attribute__((always_inline)) void wgrad_block(const float* xp, int64_t ldx, const float* gp, int64_t ldgp,
-                                                       int64_t np, float* gw, int64_t ldg) {
+inline __attribute__((always_inline)) void wgrad_block(const float* x, int64_t ldx, const float* g, int64_t ldg,
+                                                       const int32_t* cols, const int32_t* rows, int64_t np,
+                                                       float* gw, int64_t ldw) {
   using V = typename VecOf<W>::type;
   V acc[MR][NV];
   for (int r = 0; r < MR; ++r)
     for (int v = 0; v < NV; ++v) acc[r][v] = V{};
   for (int64_t p = 0; p < np; ++p) {
+    const float* xr = x + (int64_t)cols[p] * ldx;
+    const float* gr = g + (int64_t)rows[p] * ldg;
     V gv[NV];
-    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gp + p * ldgp + W * v);
-    const float* xr = xp + p * ldx;
+    for (int v = 0; v < NV; ++v) gv[v] = loadv<W>(gr + W * v);
     for (int r = 0; r < MR; ++r)
       for (int v = 0; v < NV; ++v) acc[r][v] += xr[r] * gv[v];
   }
   for (int r = 0; r < MR; ++r)
-    for (int v = 0; v < NV; ++v) storev<W>(gw + r * ldg + W * v, loadv<W>(gw + r * ldg + W * v) + acc[r][v]);
+    for (int v = 0; v < NV; ++v) storev<W>(gw + r * ldw + W * v, loadv<W>(gw + r * ldw + W * v) + acc[r][v]);
 }
 
-using fwd_fn = void (*)(const float* const*, float* const*, const float*, int64_t, int64_t);
-using wgrad_fn = void (*)(const float*, int64_t, const float*, int64_t, int64_t, float*, int64_t);
+using fwd_fn = void (*)(const float*, int64_t, const int32_t*, const int32_t*, float*, int64_t, const float*, int64_t,
+                        int64_t);
+using wgrad_fn = void (*)(const float*, int64_t, const float*, int64_t, const int32_t*, const int32_t*, int64_t,
+                          float*, int64_t);
 
-// One ISA's kernels: W floats per vector, blocks of up to MR rows x NV vectors.
+constexpr int kMaxMR = 16, kMaxNV = 4;
+
+// One ISA's kernels: W floats per vector, column blocks of up to NV vectors, blocks of up to
+// fwd_mr[nv - 1] (forward) / wgrad_mr[nv - 1] (weight gradient) rows for nv vectors.
 struct Kernels {
-  int W = 0, MR = 0, NV = 0;
-  fwd_fn fwd[8][4] = {};    // [rows - 1][vectors - 1]
-  wgrad_fn wgrad[8][4] = {};
+  int W = 0, NV = 0;
+  int fwd_mr[kMaxNV] = {}, wgrad_mr[kMaxNV] = {};
+  fwd_fn fwd[kMaxMR][kMaxNV] = {};  // [rows - 1][vectors - 1]
+  wgrad_fn wgrad[kMaxMR][kMaxNV] = {};
 };
 
+// table[m - 1][NV - 1] = Fn<m, NV>::get() for m = 1 .. MR
 template <template <int, int> class Fn, int MR, int NV, typename T>
-void fill_row(T (&row)[4]) {
-  row[NV - 1] = Fn<MR, NV>::get();
-  if constexpr (NV > 1) fill_row<Fn, MR, NV - 1>(row);
-}
-template <template <int, int> class Fn, int MR, int NV, typename T>
-void fill_table(T (&table)[8][4]) {
-  fill_row<Fn, MR, NV>(table[MR - 1]);
-  if constexpr (MR > 1) fill_table<Fn, MR - 1, NV>(table);
+void fill_column(T (&table)[kMaxMR][kMaxNV]) {
+  table[MR - 1][NV - 1] = Fn<MR, NV>::get();
+  if constexpr (MR > 1) fill_column<Fn, MR - 1, NV>(table);
 }
 
 // The blocked kernels this CPU runs (AVX-512 or AVX2 + FMA), or null.
@@ -93,39 +107,61 @@ inline bool usable(int64_t cout) {
   return k && cout > 0 && cout % k->W == 0;
 }
 
-constexpr int64_t kTileRows = 256;  // forward: output rows per tile
-constexpr int64_t kPairChunk = 64;  // weight gradient: pairs per pass (their rows stay in L1 across blocks)
-constexpr int64_t kGroupBlocks = 4;  // weight gradient: the fewest MR-channel blocks per work item
+constexpr int64_t kPairChunk = 64;   // weight gradient: pairs per pass (their rows stay in cache across blocks)
+constexpr int64_t kGroupChannels = 48;  // weight gradient: channel groups in multiples of every MR
+constexpr int64_t kListRows = 2048;  // weight gradient: map rows per chunk of the parallel list build
+
+// Output rows per forward tile: 512, fewer for large kernels (the tile's lists hold K x rows).
+inline int64_t tile_rows(int64_t K) { return std::max<int64_t>(64, std::min<int64_t>(512, 16384 / K)); }
+
+// Calls f(c, j) for the active entries j = row[c] >= 0 of one map row, c ascending: a bit mask of
+// the active columns built without branches, then walked bit by bit.
+template <typename F>
+inline __attribute__((always_inline)) void for_each_active(const int32_t* row, int64_t K, const F& f) {
+  for (int64_t c0 = 0; c0 < K; c0 += 64) {
+    const int64_t n = std::min<int64_t>(64, K - c0);
+    uint64_t bits = 0;
+    for (int64_t c = 0; c < n; ++c) bits |= (uint64_t)(row[c0 + c] >= 0) << c;
+    while (bits) {
+      const int64_t c = c0 + __builtin_ctzll(bits);
+      bits &= bits - 1;
+      f(c, row[c]);
+    }
+  }
+}
 
 // out [n_out, cout] = bias + sum_k x[nbr[:, k']] @ w[k] (k' = K-1-k when reverse), in tiles.
 template <typename ParallelFor>
 void forward(const Kernels& kr, const float* x, const float* w, const float* bias, const int32_t* nbr, float* out,
              int64_t n_out, int64_t K, int64_t cin, int64_t cout, bool reverse, const ParallelFor& parallel_for) {
-  const int64_t cols = kr.W * kr.NV, n_tiles = (n_out + kTileRows - 1) / kTileRows;
+  const int64_t cols = kr.W * kr.NV, T = tile_rows(K), n_tiles = (n_out + T - 1) / T;
   parallel_for(n_tiles, [&](int64_t tile) {
-    const int64_t r0 = tile * kTileRows, nr = std::min(kTileRows, n_out - r0);
+    thread_local std::vector<int32_t> js, rs, cnt;
+    js.resize(K * T), rs.resize(K * T), cnt.assign(K, 0);
+    const int64_t r0 = tile * T, nr = std::min(T, n_out - r0);
     float* o = out + r0 * cout;
     for (int64_t r = 0; r < nr; ++r)
       for (int64_t c = 0; c < cout; ++c) o[r * cout + c] = bias ? bias[c] : 0.f;
-    const float* src[kTileRows];
-    float* dst[kTileRows];
-    int32_t rows[kTileRows];
+    int32_t* jp = js.data();
+    int32_t* rp = rs.data();
+    int32_t* np = cnt.data();
+    for (int64_t r = 0; r < nr; ++r)
+      for_each_active(nbr + (r0 + r) * K, K, [&](int64_t c, int32_t j) {
+        const int64_t k = reverse ? K - 1 - c : c;
+        const int32_t n = np[k]++;
+        jp[k * T + n] = j;
+        rp[k * T + n] = (int32_t)r;
+      });
     for (int64_t k = 0; k < K; ++k) {
-      const int64_t col = reverse ? K - 1 - k : k;
-      int64_t cnt = 0;
-      for (int64_t r = 0; r < nr; ++r) {
-        const int32_t j = nbr[(r0 + r) * K + col];
-        if (j < 0) continue;
-        src[cnt] = x + (int64_t)j * cin;
-        rows[cnt++] = (int32_t)r;
-      }
+      const int64_t n = np[k];
+      if (n == 0) continue;
       const float* wk = w + k * cin * cout;
       for (int64_t c0 = 0; c0 < cout; c0 += cols) {
         const int64_t nv = std::min<int64_t>(kr.NV, (cout - c0) / kr.W);
-        for (int64_t p = 0; p < cnt; ++p) dst[p] = o + rows[p] * cout + c0;
-        for (int64_t p = 0; p < cnt; p += kr.MR) {
-          const int64_t m = std::min<int64_t>(kr.MR, cnt - p);
-          kr.fwd[m - 1][nv - 1](src + p, dst + p, wk + c0, cin, cout);
+        const int64_t MR = kr.fwd_mr[nv - 1];
+        for (int64_t p = 0; p < n; p += MR) {
+          const int64_t m = std::min(MR, n - p);
+          kr.fwd[m - 1][nv - 1](x, cin, jp + k * T + p, rp + k * T + p, o + c0, cout, wk + c0, cin, cout);
         }
       }
     }
@@ -139,22 +175,40 @@ struct PairLists {
   std::vector<int32_t> rows, cols;
 };
 
-inline PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K) {
+// Built over fixed chunks of kListRows map rows (counts, then each chunk's place in each
+// offset's list, then the fill): the lists do not depend on the thread count.
+template <typename ParallelFor>
+PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const ParallelFor& parallel_for) {
+  const int64_t n_chunks = (n_out + kListRows - 1) / kListRows;
+  std::vector<int64_t> pos(n_chunks * K, 0);  // counts, then each chunk's first slot per offset
+  parallel_for(n_chunks, [&](int64_t ch) {
+    int64_t* cnt = pos.data() + ch * K;
+    for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i)
+      for_each_active(nbr + i * K, K, [&](int64_t c, int32_t) { ++cnt[c]; });
+  });
   PairLists pl;
   pl.start.assign(K + 1, 0);
-  for (int64_t i = 0; i < n_out; ++i)
-    for (int64_t k = 0; k < K; ++k) pl.start[k + 1] += nbr[i * K + k] >= 0;
-  for (int64_t k = 0; k < K; ++k) pl.start[k + 1] += pl.start[k];
-  pl.rows.resize(pl.start[K]);
-  pl.cols.resize(pl.start[K]);
-  std::vector<int64_t> fill(pl.start.begin(), pl.start.end() - 1);
-  for (int64_t i = 0; i < n_out; ++i)
-    for (int64_t k = 0; k < K; ++k) {
-      const int32_t j = nbr[i * K + k];
-      if (j < 0) continue;
-      pl.rows[fill[k]] = (int32_t)i;
-      pl.cols[fill[k]++] = j;
+  int64_t total = 0;
+  for (int64_t k = 0; k < K; ++k) {
+    pl.start[k] = total;
+    for (int64_t ch = 0; ch < n_chunks; ++ch) {
+      const int64_t c = pos[ch * K + k];
+      pos[ch * K + k] = total;
+      total += c;
     }
+  }
+  pl.start[K] = total;
+  pl.rows.resize(total);
+  pl.cols.resize(total);
+  parallel_for(n_chunks, [&](int64_t ch) {
+    int64_t* fill = pos.data() + ch * K;
+    for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i)
+      for_each_active(nbr + i * K, K, [&](int64_t c, int32_t j) {
+        const int64_t f = fill[c]++;
+        pl.rows[f] = (int32_t)i;
+        pl.cols[f] = j;
+      });
+  });
   return pl;
 }
 
@@ -164,32 +218,27 @@ inline PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K) {
 template <typename ParallelFor>
 void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_t* nbr, float* gw, int64_t n_out,
                  int64_t K, int64_t cin, int64_t cout, int64_t threads, const ParallelFor& parallel_for) {
-  const int64_t MR = kr.MR, cols = kr.W * kr.NV;
-  const int64_t n_blocks = (cin + MR - 1) / MR;
-  // enough items for the threads, but channel groups of at least kGroupBlocks blocks
+  const int64_t cols = kr.W * kr.NV;
+  const int64_t units = (cin + kGroupChannels - 1) / kGroupChannels;
+  // enough items for the threads, channel groups of whole kGroupChannels units
   int64_t n_groups = 1;
-  while (K * n_groups < 4 * threads && n_blocks / (2 * n_groups) >= kGroupBlocks) n_groups *= 2;
-  const int64_t group_blocks = (n_blocks + n_groups - 1) / n_groups;
-  const PairLists pl = pair_lists(nbr, n_out, K);
+  while (K * n_groups < 4 * threads && units >= 2 * n_groups) n_groups *= 2;
+  const int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
+  const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
   parallel_for(K * n_groups, [&](int64_t item) {
     const int64_t k = item / n_groups, grp = item % n_groups;
-    const int64_t b0 = grp * group_blocks, b1 = std::min(n_blocks, b0 + group_blocks);
-    if (b0 >= b1) return;
-    // the chunk's input rows (the group's channels) and output-gradient rows, packed
-    const int64_t ci0 = b0 * MR, gc = std::min(cin, b1 * MR) - ci0;
-    std::vector<float> xpanel(kPairChunk * gc), gpanel(kPairChunk * cout);
+    const int64_t ci0 = grp * group_ch, ci1 = std::min(cin, ci0 + group_ch);
+    if (ci0 >= ci1) return;
     for (int64_t p0 = pl.start[k]; p0 < pl.start[k + 1]; p0 += kPairChunk) {
       const int64_t np = std::min(kPairChunk, pl.start[k + 1] - p0);
-      for (int64_t p = 0; p < np; ++p) {
-        std::memcpy(xpanel.data() + p * gc, x + (int64_t)pl.cols[p0 + p] * cin + ci0, sizeof(float) * gc);
-        std::memcpy(gpanel.data() + p * cout, g + (int64_t)pl.rows[p0 + p] * cout, sizeof(float) * cout);
-      }
+      const int32_t* rows = pl.rows.data() + p0;
+      const int32_t* cls = pl.cols.data() + p0;
       for (int64_t c0 = 0; c0 < cout; c0 += cols) {
         const int64_t nv = std::min(cols, cout - c0) / kr.W;
-        for (int64_t b = b0; b < b1; ++b) {
-          const int64_t m = std::min(MR, cin - b * MR);
-          kr.wgrad[m - 1][nv - 1](xpanel.data() + (b * MR - ci0), gc, gpanel.data() + c0, cout, np,
-                                  gw + (k * cin + b * MR) * cout + c0, cout);
+        const int64_t MR = kr.wgrad_mr[nv - 1];
+        for (int64_t ci = ci0; ci < ci1; ci += MR) {
+          const int64_t m = std::min(MR, ci1 - ci);
+          kr.wgrad[m - 1][nv - 1](x + ci, cin, g + c0, cout, cls, rows, np, gw + (k * cin + ci) * cout + c0, cout);
         }
       }
     }

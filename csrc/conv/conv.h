@@ -57,7 +57,7 @@ at::Tensor invert_map_cpu(const at::Tensor& nbr, int64_t n_in);
 //   algo: 0 auto, 1 tiled GEMM (BLAS per offset), 2 fused row kernel (small channel counts),
 //     3 / 4 the CUDA kernels' per-element code (conv_rules.h) and im2col path run on the host:
 //     slow, for tests; 5 (CPU) register-blocked float32 kernels (blocked_cpu.h), what auto
-//     picks for float32 convs too wide for the fused kernel.
+//     picks on the CPU for float32 convs whose Cout is a multiple of the vector width.
 //   reverse: offset k reads column K-1-k of nbr (the transpose of a submanifold map, mirrored).
 //   check_map: verify that nbr's entries index rows of x (check_map_entries); sgn.sparse passes
 //     false for the maps it built for x, which hold by construction.

@@ -279,21 +279,22 @@ SGN_FUSED_VARIANT(base, )
 #undef SGN_FUSED_VARIANT
 
 // The blocked kernels (blocked_cpu.h) compiled for one ISA: W floats per vector, blocks of up
-// to MR rows x NV vectors (AVX-512: 6 x 4 = 24 of its 32 registers hold accumulators;
-// AVX2: 6 x 2 of 16).
+// to MR rows x NV vectors (AVX-512: up to 24 of its 32 registers hold accumulators; AVX2: up to
+// 12 of 16).
 #define SGN_BLOCKED_VARIANT(NAME, TARGET, W_)                                                                         \
   template <int MR, int NV>                                                                                           \
   struct blocked_fwd_##NAME {                                                                                         \
-    TARGET static void run(const float* const* s, float* const* d, const float* w, int64_t cin, int64_t ldw) {        \
-      blocked::fwd_block<W_, MR, NV>(s, d, w, cin, ldw);                                                              \
+    TARGET static void run(const float* x, int64_t ldx, const int32_t* js, const int32_t* rs, float* o, int64_t ldo,   \
+                           const float* w, int64_t cin, int64_t ldw) {                                                \
+      blocked::fwd_block<W_, MR, NV>(x, ldx, js, rs, o, ldo, w, cin, ldw);                                            \
     }                                                                                                                 \
     static blocked::fwd_fn get() { return &run; }                                                                     \
   };                                                                                                                  \
   template <int MR, int NV>                                                                                           \
   struct blocked_wgrad_##NAME {                                                                                       \
-    TARGET static void run(const float* xp, int64_t ldx, const float* gp, int64_t ldgp, int64_t np, float* gw,       \
-                           int64_t ldg) {                                                                             \
-      blocked::wgrad_block<W_, MR, NV>(xp, ldx, gp, ldgp, np, gw, ldg);                                               \
+    TARGET static void run(const float* x, int64_t ldx, const float* g, int64_t ldg, const int32_t* cols,              \
+                           const int32_t* rows, int64_t np, float* gw, int64_t ldw) {                                  \
+      blocked::wgrad_block<W_, MR, NV>(x, ldx, g, ldg, cols, rows, np, gw, ldw);                                      \
     }                                                                                                                 \
     static blocked::wgrad_fn get() { return &run; }                                                                   \
   };
@@ -301,12 +302,30 @@ SGN_BLOCKED_VARIANT(avx512, __attribute__((target("avx512f,avx512vl,avx2,fma")))
 SGN_BLOCKED_VARIANT(avx2, __attribute__((target("avx2,fma"))), 8)
 #undef SGN_BLOCKED_VARIANT
 
-template <template <int, int> class Fwd, template <int, int> class Wgrad, int W, int MR, int NV>
-blocked::Kernels make_kernels() {
+// One column of each table per vector count nv: forward blocks of up to FMR rows, weight-gradient
+// blocks of up to GMR input channels (narrow columns get taller blocks).
+template <template <int, int> class Fwd, template <int, int> class Wgrad, int NV, int FMR, int GMR>
+void fill_kernels(blocked::Kernels& k) {
+  k.fwd_mr[NV - 1] = FMR, k.wgrad_mr[NV - 1] = GMR;
+  blocked::fill_column<Fwd, FMR, NV>(k.fwd);
+  blocked::fill_column<Wgrad, GMR, NV>(k.wgrad);
+}
+
+blocked::Kernels avx512_kernels() {
   blocked::Kernels k;
-  k.W = W, k.MR = MR, k.NV = NV;
-  blocked::fill_table<Fwd, MR, NV>(k.fwd);
-  blocked::fill_table<Wgrad, MR, NV>(k.wgrad);
+  k.W = 16, k.NV = 4;
+  fill_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 1, 8, 16>(k);
+  fill_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 2, 8, 12>(k);
+  fill_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 3, 6, 8>(k);
+  fill_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 4, 6, 6>(k);
+  return k;
+}
+
+blocked::Kernels avx2_kernels() {
+  blocked::Kernels k;
+  k.W = 8, k.NV = 2;
+  fill_kernels<blocked_fwd_avx2, blocked_wgrad_avx2, 1, 8, 12>(k);
+  fill_kernels<blocked_fwd_avx2, blocked_wgrad_avx2, 2, 6, 6>(k);
   return k;
 }
 
@@ -413,8 +432,8 @@ void weight_grad_fused(const scalar_t* x, const scalar_t* g, const int32_t* nbr,
 
 const blocked::Kernels* blocked::kernels() {
   static const Kernels* chosen = []() -> const Kernels* {
-    static const Kernels a512 = make_kernels<blocked_fwd_avx512, blocked_wgrad_avx512, 16, 6, 4>();
-    static const Kernels a2 = make_kernels<blocked_fwd_avx2, blocked_wgrad_avx2, 8, 6, 2>();
+    static const Kernels a512 = avx512_kernels();
+    static const Kernels a2 = avx2_kernels();
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")) return &a512;
     if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return &a2;
     return nullptr;
@@ -423,16 +442,18 @@ const blocked::Kernels* blocked::kernels() {
 }
 
 namespace {
-// algo 5 on request; algo 0 for float32 convs too wide for the fused path, except a
-// 1x1x1 submanifold forward (one GEMM: BLAS does it in big blocks).
-bool use_blocked(const at::Tensor& x, int64_t cout, int64_t algo, bool fused, bool plain_gemm) {
+// algo 5 on request; algo 0 for float32 convs whose Cout is a multiple of the vector width
+// (the narrow ones too: their blocks beat the fused row kernel, whose weights stream from L2
+// per row once Cin x Cout x K outgrows L1, and whose branch per (row, offset) mispredicts),
+// except a 1x1x1 submanifold forward (one GEMM: BLAS does it in big blocks).
+bool use_blocked(const at::Tensor& x, int64_t cout, int64_t algo, bool plain_gemm) {
   const bool ok = x.scalar_type() == at::kFloat && blocked::usable(cout);
   if (algo == 5) {
     TORCH_CHECK(ok, "sgn: conv algo 5 (blocked) needs float32, a CPU with AVX2 + FMA and Cout a multiple of ",
                 blocked::kernels() ? blocked::kernels()->W : 8, "; got ", x.scalar_type(), ", Cout ", cout);
     return true;
   }
-  return algo == 0 && ok && !fused && !plain_gemm;
+  return algo == 0 && ok && !plain_gemm;
 }
 
 // Work items on OpenMP threads, dynamically scheduled (offsets differ in pair counts).
@@ -454,7 +475,7 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
   auto out = at::empty({n_out, cout}, x.options());
   if (n_out == 0) return out;
   const bool fused = use_fused(cin, cout, algo);
-  if (use_blocked(x, cout, algo, fused, K == 1 && centre == 0)) {
+  if (use_blocked(x, cout, algo, K == 1 && centre == 0)) {
     blocked::forward(*blocked::kernels(), x.data_ptr<float>(), weight.data_ptr<float>(),
                      b.defined() ? b.data_ptr<float>() : nullptr, nbr.data_ptr<int32_t>(), out.data_ptr<float>(),
                      n_out, K, cin, cout, reverse, kRunChunks);
@@ -497,7 +518,7 @@ at::Tensor conv_weight_grad_cpu(const at::Tensor& x, const at::Tensor& grad_out,
   auto gw = at::zeros({K, cin, cout}, x.options());
   if (n_out == 0) return gw;
   const bool fused = use_fused(cin, cout, algo);
-  if (use_blocked(x, cout, algo, fused, false)) {
+  if (use_blocked(x, cout, algo, false)) {
     blocked::weight_grad(*blocked::kernels(), x.data_ptr<float>(), grad_out.data_ptr<float>(),
                          nbr.data_ptr<int32_t>(), gw.data_ptr<float>(), n_out, K, cin, cout, at::get_num_threads(),
                          kRunChunks);
