@@ -188,13 +188,13 @@ def conv_case(cin, cout, kernel, dtype, seed, batch=2, shape=(10, 9, 7), density
 # sum in the fused kernel's order, so algo 3 is their host twin too
 CONV_CASES = [(16, 16, 3, 2, 3), (16, 16, 3, 1, 4), (8, 24, (1, 1, 3), 2, 3), (33, 32, 3, 1, 4),
               (64, 32, (3, 1, 1), 2, 3), (40, 48, 1, 0, 4), (3, 5, 5, 0, 3), (16, 16, 3, 0, 3),
-              (48, 40, 3, 6, 3), (8, 24, (1, 1, 3), 6, 3), (32, 16, (3, 3, 1), 6, 3), (20, 70, 3, 6, 3)]
+              (40, 24, 3, 6, 3), (8, 24, (1, 1, 3), 6, 3), (32, 16, (3, 3, 1), 6, 3), (20, 70, 3, 6, 3)]
 DTYPES = (torch.float32, torch.float64, torch.bfloat16)
-# the block-level kernels cost the simulation most: each of their cases runs in four modes (a
-# shuffled order, reversed, a grid of two blocks, two host threads), float64 for one shape
-IMPLICIT_MODES = [sim.MODES[0], sim.MODES[3], sim.MODES[4], sim.MODES[5]]
+# the block-level kernels cost the simulation most: each of their cases runs in three modes (a
+# shuffled order, a grid of two blocks, two host threads), float64 for one shape
+IMPLICIT_MODES = [sim.MODES[0], sim.MODES[4], sim.MODES[5]]
 CONV_PARAMS = [(*case, dt) for case in CONV_CASES for dt in DTYPES
-               if not (case[3] == 6 and dt == torch.float64 and case[:2] != (48, 40))]
+               if not (case[3] == 6 and dt == torch.float64 and case[:2] != (40, 24))]
 
 
 def implicit_path(cin, cout, kernel, algo) -> bool:

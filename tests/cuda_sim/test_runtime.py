@@ -100,7 +100,8 @@ def test_atomics_give_cudas_values(mode):
 
 def test_launch_limits_are_cudas():
     rt().launch_with([1, 1, 1], [1024, 1, 1], 0)
-    rt().launch_with([1, 65535, 1], [32, 32, 1], 48 * 1024)
+    rt().launch_with([1, 1, 1], [32, 32, 1], 48 * 1024)
+    rt().launch_with([1, 65535, 1], [1, 1, 1], 0)  # (not 65535 blocks of 1024 fibers: 67 M thread starts)
     for grid, block, shared, what in [([1, 1, 1], [1025, 1, 1], 0, "block 1025x1x1"),
                                       ([1, 1, 1], [32, 32, 2], 0, "block 32x32x2"),
                                       ([1, 1, 1], [1, 1, 65], 0, "block 1x1x65"),
