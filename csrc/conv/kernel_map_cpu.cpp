@@ -95,6 +95,63 @@ at::Tensor subm_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape,
   return nbr;
 }
 
+namespace {
+
+// One axis of a strided (or transposed) conv's site rule as a table: the output coordinate an
+// input coordinate reaches through each of the kernel's taps along the axis, or -1 (map_rules.h:
+// reach_axis, then the output grid's bounds). Taps are the kernel's indices along the axis.
+struct AxisTable {
+  std::vector<int32_t> to;  // [taps][extent]
+  int64_t extent = 0;
+  inline const int32_t* tap(int64_t t) const { return to.data() + t * extent; }
+};
+
+AxisTable axis_table(int64_t extent, int64_t out_extent, int64_t taps, int64_t dil, int64_t st, int64_t pd,
+                     bool transposed) {
+  AxisTable a;
+  a.extent = extent;
+  a.to.resize(taps * extent);
+  for (int64_t t = 0; t < taps; ++t)
+    for (int64_t x = 0; x < extent; ++x) {
+      int64_t o;
+      const bool hit = reach_axis(x, st, pd, t * dil, !transposed, &o) && o >= 0 && o < out_extent;
+      a.to[t * extent + x] = hit ? (int32_t)o : -1;
+    }
+  return a;
+}
+
+// f(k, key) for every offset k through which the input site q = (b, x, y, z) reaches an output
+// site, key its key in the output grid go; offsets in weight order (x tap slowest).
+template <typename F>
+inline void for_each_output(const int32_t* q, const AxisTable* ax, const int64_t* ks, const Grid& go, const F& f) {
+  const int32_t* tx = ax[0].to.data() + q[1];
+  for (int64_t i = 0; i < ks[0]; ++i) {
+    const int32_t ox = tx[i * ax[0].extent];
+    if (ox < 0) continue;
+    const int32_t* ty = ax[1].to.data() + q[2];
+    for (int64_t j = 0; j < ks[1]; ++j) {
+      const int32_t oy = ty[j * ax[1].extent];
+      if (oy < 0) continue;
+      const int64_t row = (q[0] * go.X + ox) * go.Y + oy;
+      const int32_t* tz = ax[2].to.data() + q[3];
+      for (int64_t l = 0; l < ks[2]; ++l) {
+        const int32_t oz = tz[l * ax[2].extent];
+        if (oz >= 0) f((i * ks[1] + j) * ks[2] + l, row * go.Z + oz);
+      }
+    }
+  }
+}
+
+constexpr int64_t kWordsPerChunk = 1 << 12;  // the output bitmap's words per parallel chunk
+
+}  // namespace
+
+// Output sites are the set bits of a bitmap over the output grid (every input marks the sites
+// it reaches, an integer OR: the bitmap is the same in any order), so they come out in
+// (b, x, y, z) order without a sort; a site's row is its rank (popcounts of the words before
+// it). Then each input writes its own entries of the map: for a fixed offset the rule is
+// injective, so each (output, offset) entry has one writer. Grids too large for a bitmap take
+// the sorted candidate keys instead.
 std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::IntArrayRef spatial_shape,
                                                 int64_t batch_size, at::IntArrayRef kernel_size,
                                                 at::IntArrayRef stride, at::IntArrayRef padding,
@@ -103,42 +160,88 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
   check_conv_map_args(coords, kernel_size, stride, padding, dilation, out_shape);
   const Grid g = make_grid(batch_size, spatial_shape), go = make_grid(batch_size, out_shape);
   const int64_t n = coords.size(0);
-  const std::vector<int64_t> off = kernel_offsets(make_kernel(kernel_size, dilation, false));
-  const int64_t K = (int64_t)off.size() / 3;
+  const int64_t ks[3] = {kernel_size[0], kernel_size[1], kernel_size[2]};
+  const int64_t K = ks[0] * ks[1] * ks[2];
   if (n == 0) return {at::empty({0, 4}, at::kInt), at::empty({0, K}, at::kInt)};
-  const SortedCoords s = sort_coords(coords, g);
-  const int64_t* keys = s.keys.data();
+  const SortedCoords s = sort_coords(coords, g);  // inside the grid, no duplicates
   const int32_t* c = coords.data_ptr<int32_t>();
-  const ConvGeometry cg{{stride[0], stride[1], stride[2]}, {padding[0], padding[1], padding[2]}, transposed};
-  // Candidate outputs, de-duplicated with a hash set and radix-sorted, so output sites come
-  // out in (b, x, y, z) order.
-  std::vector<int64_t> cand(n * K);
-  at::parallel_for(0, n, 1024, [&](int64_t a, int64_t b) {
-    for (int64_t i = a; i < b; ++i)
-      for (int64_t k = 0; k < K; ++k) cand[i * K + k] = candidate_output_key(c + 4 * i, &off[3 * k], cg, go);
-  });
-  std::vector<int64_t> out_keys = sorted_unique(cand.data(), n * K, go.num_keys());
-  const int64_t m_out = (int64_t)out_keys.size();
+  const int64_t in_ext[3] = {g.X, g.Y, g.Z}, out_ext[3] = {go.X, go.Y, go.Z};
+  AxisTable ax[3];
+  for (int d = 0; d < 3; ++d)
+    ax[d] = axis_table(in_ext[d], out_ext[d], ks[d], dilation[d], stride[d], padding[d], transposed);
+
+  const int64_t n_keys = go.num_keys(), n_words = (n_keys + 63) / 64;
+  std::vector<int64_t> out_keys;  // the sorted grid's keys (bitmap path: empty)
+  std::vector<uint64_t> bits;
+  std::vector<int64_t> rank;  // bitmap path: set bits before each word
+  int64_t m_out = 0;
+  if (n_words <= std::min<int64_t>(int64_t(1) << 23, 2 * n * K + (1 << 16))) {  // at most 64 MiB
+    bits.assign(n_words, 0);
+    uint64_t* bw = bits.data();
+    at::parallel_for(0, n, 2048, [&](int64_t a, int64_t b) {
+      for (int64_t i = a; i < b; ++i)
+        for_each_output(c + 4 * i, ax, ks, go, [&](int64_t, int64_t key) {
+          __atomic_fetch_or(bw + (key >> 6), uint64_t(1) << (key & 63), __ATOMIC_RELAXED);
+        });
+    });
+    const int64_t n_chunks = (n_words + kWordsPerChunk - 1) / kWordsPerChunk;
+    std::vector<int64_t> chunk_count(n_chunks + 1, 0);
+    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
+      for (int64_t ch = a; ch < b; ++ch) {
+        int64_t t = 0;
+        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w)
+          t += __builtin_popcountll(bw[w]);
+        chunk_count[ch + 1] = t;
+      }
+    });
+    for (int64_t ch = 0; ch < n_chunks; ++ch) chunk_count[ch + 1] += chunk_count[ch];
+    m_out = chunk_count[n_chunks];
+    rank.resize(n_words);
+    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
+      for (int64_t ch = a; ch < b; ++ch) {
+        int64_t t = chunk_count[ch];
+        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w) {
+          rank[w] = t;
+          t += __builtin_popcountll(bw[w]);
+        }
+      }
+    });
+  } else {
+    std::vector<int64_t> cand;
+    for (int64_t i = 0; i < n; ++i)
+      for_each_output(c + 4 * i, ax, ks, go, [&](int64_t, int64_t key) { cand.push_back(key); });
+    out_keys = sorted_unique(cand.data(), (int64_t)cand.size(), n_keys);
+    m_out = (int64_t)out_keys.size();
+  }
   auto out_coords = at::empty({m_out, 4}, at::kInt);
   auto nbr = at::full({m_out, K}, -1, at::kInt);
   int32_t* oc = out_coords.data_ptr<int32_t>();
   int32_t* m = nbr.data_ptr<int32_t>();
-  at::parallel_for(0, m_out, 1024, [&](int64_t r, int64_t e) {
-    for (int64_t q = r; q < e; ++q) go.decode(out_keys[q], oc + 4 * q);
-  });
-  // For a fixed offset the input key (map_rules.h: input_site_key) grows with the output key: merge-join.
-  at::parallel_for(0, m_out, 2048, [&](int64_t a, int64_t b) {
-    for (int64_t k = 0; k < K; ++k) {
-      int64_t j = -1;
-      for (int64_t r = a; r < b; ++r) {
-        const int64_t target = input_site_key(oc + 4 * r, &off[3 * k], cg, g);
-        if (target < 0) continue;
-        if (j < 0) j = std::lower_bound(keys, keys + n, target) - keys;
-        while (keys[j] < target) ++j;
-        if (keys[j] == target) m[r * K + k] = (int32_t)s.row(j);
+  if (!bits.empty()) {
+    const uint64_t* bw = bits.data();
+    at::parallel_for(0, n_words, kWordsPerChunk, [&](int64_t a, int64_t b) {
+      for (int64_t w = a; w < b; ++w) {
+        int64_t r = rank[w];
+        for (uint64_t v = bw[w]; v; v &= v - 1) go.decode(w * 64 + __builtin_ctzll(v), oc + 4 * r++);
       }
-    }
+    });
+  } else {
+    at::parallel_for(0, m_out, 1024, [&](int64_t a, int64_t b) {
+      for (int64_t q = a; q < b; ++q) go.decode(out_keys[q], oc + 4 * q);
+    });
+  }
+  const int64_t* rk = rank.data();
+  const uint64_t* bw = bits.data();
+  auto row_of = [&](int64_t key) -> int64_t {
+    if (bw) return rk[key >> 6] + __builtin_popcountll(bw[key >> 6] & ((uint64_t(1) << (key & 63)) - 1));
+    return std::lower_bound(out_keys.begin(), out_keys.end(), key) - out_keys.begin();
+  };
+  if (bits.empty()) bw = nullptr;
+  at::parallel_for(0, n, 2048, [&](int64_t a, int64_t b) {
+    for (int64_t i = a; i < b; ++i)
+      for_each_output(c + 4 * i, ax, ks, go, [&](int64_t k, int64_t key) { m[row_of(key) * K + k] = (int32_t)i; });
   });
+  (void)s;
   return {out_coords, nbr};
 }
 
