@@ -63,6 +63,29 @@ def test_conv_map_and_invert_map_match_reference():
     assert torch.equal(torch.ops.sgn.invert_map(nbr, x.num_sites), reference.invert_map(rnbr, x.num_sites))
 
 
+@pytest.mark.parametrize("shape,transposed", [((9, 7, 8), True), ((3000, 3000, 3000), False),
+                                              ((3000, 3000, 3000), True)])
+def test_conv_map_on_huge_grids_and_transposed_matches_reference(shape, transposed):
+    """The CPU builder marks output sites in a bitmap over the output grid; a grid too large for
+    one (here 1.4e10 sites) takes the sorted candidate keys: both equal the reference, rows in
+    any order (shuffled)."""
+    g = torch.Generator().manual_seed(3)
+    n = 300
+    coords = torch.stack([torch.randint(0, 2, (n,), generator=g)] +
+                         [torch.randint(0, s, (n,), generator=g) for s in shape], 1).int()
+    coords = torch.unique(coords, dim=0)
+    coords = coords[torch.randperm(coords.shape[0], generator=g)].contiguous()
+    k, s, p, d = [3, 2, 3], [2, 1, 2], [1, 0, 1], [1, 2, 1]
+    if transposed:
+        out_shape = [(e - 1) * st - 2 * pp + dd * (kk - 1) + 1 for e, st, pp, kk, dd in zip(shape, s, p, k, d)]
+    else:
+        out_shape = [(e + 2 * pp - dd * (kk - 1) - 1) // st + 1 for e, st, pp, kk, dd in zip(shape, s, p, k, d)]
+    args = (list(shape), 2, k, s, p, d, out_shape, transposed)
+    oc, nbr = torch.ops.sgn.conv_map(coords, *args)
+    roc, rnbr = reference.conv_map(coords, *args)
+    assert oc.shape[0] > coords.shape[0] // 2 and torch.equal(oc, roc) and torch.equal(nbr, rnbr)
+
+
 def test_duplicate_coordinates_are_reported(backend):
     coords = torch.tensor([[0, 1, 1, 1], [0, 2, 2, 2], [0, 1, 1, 1]], dtype=torch.int32)
     x = sp.SparseTensor(torch.zeros(3, 2), coords, (4, 4, 4), 1)
