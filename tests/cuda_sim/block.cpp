@@ -127,9 +127,10 @@ class StackPool {
   ~StackPool() {
     for (auto& s : free_) {
 #ifdef SGN_SIM_ASAN
-      // an abandoned fiber's frames left its stack's shadow poisoned: a later mapping at the same
-      // addresses would inherit it
-      if (s.dirty) ASAN_UNPOISON_MEMORY_REGION(s.lo, kStackBytes);
+      // fiber_main's frame never returns (and an abandoned fiber's frames never unwind): their
+      // redzones stay poisoned in the shadow, which a later mapping at the same addresses (a
+      // large malloc, another stack) would inherit
+      ASAN_UNPOISON_MEMORY_REGION(s.lo, kStackBytes);
 #endif
       munmap(s.lo - page(), kStackBytes + page());
       --mapped();
