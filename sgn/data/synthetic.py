@@ -96,12 +96,13 @@ PRESETS: dict[str, SyntheticConfig] = {
                             focal=718.856, principal=(607.1928, 185.2157), lidar_beams=64, lidar_azimuths=1440),
     # `sgn demo`'s: the tiny grid (0.8 m voxels, a fast model) seen in larger images (the 8x26
     # feature map of the encoder's stride 16 tells the classes apart where 4x12 could not), and
-    # the classes of the street that a 0.8 m grid resolves: no poles, signs, people, bicycles,
-    # trucks or other-ground patches (a metre or less across, or rare), no ignore-class objects.
+    # the classes of the street that a 0.8 m grid resolves: no poles, signs, fences, people or
+    # bicycles (thinner than a voxel), no trucks, other vehicles or other-ground patches (a few
+    # per street: too rare to learn in minutes), no ignore-class objects.
     "demo": SyntheticConfig(grid_size=(64, 64, 8), voxel_size=0.8, image_hw=(128, 416), crop_hw=(128, 416),
                             focal=241.02, lidar_beams=24, lidar_azimuths=360,
-                            classes=("road", "parking", "sidewalk", "terrain", "building", "fence", "vegetation",
-                                     "trunk", "car")),
+                            classes=("road", "parking", "sidewalk", "terrain", "building", "vegetation", "trunk",
+                                     "car")),
 }
 
 

@@ -1,7 +1,7 @@
 """``sgn demo``: the whole pipeline on synthetic data, on a CPU, in a few minutes.
 
 1. writes a small synthetic dataset in the SemanticKITTI layout (train sequence 00,
-   held-out validation sequence 08, different scenes; the ``demo`` preset: the 9 classes of
+   held-out validation sequence 08, different scenes; the ``demo`` preset: the 8 classes of
    a street that its 0.8 m grid resolves, ``sgn.data.synthetic.PRESETS``);
 2. trains the packaged ``sgn_tiny`` config on it (its geometry the data's, the CE class
    weights from the training labels) with a progress bar and its learning curves
@@ -44,11 +44,13 @@ BUDGETS: dict[str, tuple[str, int, int, int]] = {
     "quick": ("tiny", 10, 5, 2),        # 2 / 1 keyframes, 4 iterations (tests, smoke runs)
 }
 # Training settings of the demo (override the config's train section); the CE class weights come
-# from the training labels (`sgn class-weights`' rule). On the demo preset at 240 iterations
-# (9 scene classes, 51.2 m) weights from the data gave mIoU 23.8 % against 19.8 % with the
-# SemanticKITTI table's, and 480 iterations 40.0 %; lr 5e-3 beat 1e-3 and 3e-3 at 180 iterations
-# on the earlier small preset. A validation every 10 epochs draws the curves' IoU / mIoU.
+# from the training labels (`sgn class-weights`' rule). How they were chosen (docs/training.md,
+# "The demo"): on the demo preset at 240 iterations weights from the data gave a scene-class
+# mIoU of 23.8 % against 19.8 % with the SemanticKITTI table's, 480 iterations 40.0 %; lr 5e-3
+# beat 1e-3 and 3e-3 at 180 iterations on the earlier small preset. A validation every 10
+# epochs draws the curves' IoU / mIoU.
 DEMO_TRAIN = {"batch_size": 1, "lr": 5.0e-3, "warmup_iters": 10, "val_every": 10, "num_workers": 0}
+DEMO_FLIP_PROB = 0.5  # mirrored training frames: cars on both sides of the street (car IoU 9 -> 31 %)
 DEMO_THREADS = 2  # intra-op threads: the digits depend on the count (README, "Results"), so it is fixed
 # NYUv2: (preset, train rooms, held-out rooms, epochs); lr 2e-3 (not tuned)
 NYU_BUDGETS: dict[str, tuple[str, int, int, int]] = {"default": ("small", 60, 12, 4), "quick": ("tiny", 2, 1, 1)}
@@ -158,7 +160,7 @@ def _demo(out: str | Path, quick: bool, config: str | Path | None, epochs: int |
         cfg["data"]["root"] = str(data_root)
     else:
         cfg["data"] = synthetic_data_config(data_root, preset, frames=frames)
-        cfg["data"]["splits"] = {"train": ["00"], "val": ["08"]}
+        cfg["data"].update(splits={"train": ["00"], "val": ["08"]}, flip_prob=DEMO_FLIP_PROB)
     cfg.setdefault("train", {}).update(NYU_DEMO_TRAIN if nyu else DEMO_TRAIN, epochs=int(epochs or default_epochs),
                                        seed=seed)
     scene = [] if nyu else scene_classes(preset)
@@ -178,8 +180,9 @@ def _demo(out: str | Path, quick: bool, config: str | Path | None, epochs: int |
         replaced = f"; the previous demo run in {work_dir} was replaced"
     import torch
 
-    print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs, {torch.get_num_threads()} "
-          f"threads{replaced}); learning curves in {work_dir / CURVES}")
+    n = torch.get_num_threads()
+    print(f"[2/4] training {cfg['name']} on {device} ({cfg['train']['epochs']} epochs, {n} thread{'s' * (n != 1)}"
+          f"{replaced}); learning curves in {work_dir / CURVES}")
     t1 = time.time()
     log_file = work_dir / "log.jsonl"
     summary = train(cfg, work_dir, device=device, progress=progress)

@@ -206,9 +206,10 @@ class Validation(Hook):
 class LearningCurves(Hook):
     """``<work_dir>/curves.png`` (:func:`sgn.engine.plots.plot_learning_curves` of ``log.jsonl``:
     each loss term, the learning rate, validation IoU / mIoU) on rank 0, refreshed while the run
-    trains: at most every ``every_s`` seconds after a step, after every epoch (its validation
-    included) and when the run ends. A resumed run's curves start at the first iteration: the log
-    keeps the earlier records. Plotting reads the log only: the run's results do not depend on it."""
+    trains, at most every ``every_s`` seconds (after a step or an epoch, its validation included;
+    a drawing takes about half a second), and when the run ends. A resumed run's curves start at
+    the first iteration: the log keeps the earlier records. Plotting reads the log only: the
+    run's results do not depend on it."""
 
     def __init__(self, work_dir: Path, enabled: bool, title: str = "", every_s: float = 30.0):
         from sgn.engine.plots import CURVES
@@ -228,11 +229,11 @@ class LearningCurves(Hook):
             self.t_last = time.monotonic()
 
     def after_step(self, trainer: Any, step: Any) -> None:
-        if time.monotonic() - self.t_last >= self.every_s:
-            self.draw()
+        self.after_epoch(trainer)
 
     def after_epoch(self, trainer: Any) -> None:
-        self.draw()
+        if time.monotonic() - self.t_last >= self.every_s:
+            self.draw()
 
     def after_train(self, trainer: Any) -> None:
         self.draw()

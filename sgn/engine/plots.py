@@ -72,7 +72,10 @@ def plot_learning_curves(log_path: str | Path, out: str | Path, title: str = "")
 
     train, val = read_log(log_path)
     fig = _figure(11, 7.5)
-    axes = fig.subplots(2, 2, gridspec_kw={"height_ratios": [3, 2]})
+    # fixed margins: tight_layout would draw the figure once more to measure it (it is redrawn
+    # every 30 s while a run trains)
+    axes = fig.subplots(2, 2, gridspec_kw={"height_ratios": [3, 2], "left": 0.07, "right": 0.98, "bottom": 0.07,
+                                           "top": 0.9, "wspace": 0.18, "hspace": 0.35})
     ax_loss, ax_terms, ax_lr, ax_val = axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]
     it = [r["global_iter"] for r in train]
     terms = sorted({k for r in train for k in r if k.startswith("loss_")})
@@ -112,7 +115,6 @@ def plot_learning_curves(log_path: str | Path, out: str | Path, title: str = "")
             ax.set_xlim(0, max(it[-1], 1))
     done = f", {it[-1]} iterations" if it else ""
     fig.suptitle(f"{title}{done}".lstrip(", "), fontsize=12)
-    fig.tight_layout()
     return _save(fig, out)
 
 

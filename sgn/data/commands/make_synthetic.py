@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=["tiny", "small", "full", "demo"], default="small",
                         help="tiny: 64x64x8 grid, 64x192 images (the tests, demo --quick); small (default): "
                              "128x128x16, 96x320 (sgn_tiny, sgn_tiny_single); full: 256x256x32, 376x1241 (SGN-S/T/L); "
-                             "demo: 64x64x8, 128x416, the 9 classes of sgn demo's streets (not for nyuv2); "
+                             "demo: 64x64x8, 128x416, the 8 classes of sgn demo's streets (not for nyuv2); "
                              "OUT/synthetic.yaml holds the matching data: section")
     parser.add_argument("--keyframe-every", type=int, default=None, help="override the preset (default 5)")
     parser.add_argument("--force", action="store_true",
