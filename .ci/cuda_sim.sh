@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The CUDA simulation under AddressSanitizer + UBSan: every csrc/**/*_cuda.cu built as host C++
 # against the shim (tests/cuda_sim), with the CPU kernels of the same build, instrumented; then
-# the simulation's tests (every CUDA op against the CPU op in six launch modes, kernel coverage,
-# the simulator itself) and the sparse tests' simulated cases (`cpp-cuda-sim`) run on it. Any
+# the simulation's tests (every CUDA op against the CPU op in the launch modes, kernel coverage,
+# the simulator itself: launches, and the block level's barriers, shared-memory race check, warp
+# intrinsics and WMMA) and the sparse tests' simulated cases (`cpp-cuda-sim`) run on it. Any
 # sanitizer report ends the run with a failure. (CI's CPU suite leaves the simulation to this
 # phase: SGN_CUDA_SIM=0.) Needs the venv of ./setup.sh.
 set -euo pipefail
