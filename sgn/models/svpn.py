@@ -16,6 +16,7 @@ import torch.nn.functional as F
 
 from sgn.configs.schema import settings
 from sgn.sparse import SparseTensor, SubMConv3d, scatter_mean, unique_coords
+from sgn.sparse.point_mlp import point_mlp_voxelize
 
 # model.svpn's defaults: the config table's (sgn.configs.schema)
 DEFAULTS = settings({}, "model.svpn")
@@ -233,30 +234,20 @@ class PointVoxelizer(nn.Module):
         hi = lo + torch.tensor(self.grid_size, dtype=torch.float32) * self.voxel_size
         self.register_buffer("lower", lo, persistent=False)
         self.register_buffer("upper", hi, persistent=False)
-        self.register_buffer("dims", torch.tensor(self.grid_size, dtype=torch.float32), persistent=False)
         self.point_mlp = nn.Sequential(nn.Linear(9, channels), nn.LayerNorm(channels), nn.ReLU(),
                                        nn.Linear(channels, channels))
 
     def forward(self, points: torch.Tensor, points_batch: torch.Tensor, batch_size: int) -> SparseTensor:
         """points [P, 3] float, points_batch [P] int64 -> SparseTensor [N_v, 16] on the 1:1 grid."""
         points = points.to(self.lower.dtype)
-        eps = 1e-4
-        keep = ((points > self.lower + eps) & (points < self.upper - eps)).all(1)
-        p = points[keep]
-        b = points_batch[keep].long()
-        idx = torch.floor(self.dims * (p - self.lower) / (self.upper - self.lower)).long()
-        idx = torch.minimum(idx.clamp_min(0), self.dims.long() - 1)
-        coords = torch.cat([b[:, None], idx], 1).int()
-        uniq, inverse, _ = unique_coords(coords)
-        n_vox = uniq.shape[0]
-        centre = scatter_mean(p, inverse, n_vox)
-        corner = self.lower + idx.to(p.dtype) * self.voxel_size
         lin1, norm, _, lin2 = self.point_mlp
-        h = norm(lin1(torch.cat([p, p - centre[inverse], p - corner], 1))).relu_()
+        # voxels, and per voxel the mean of relu(norm(lin1(...))) over its points: one pass on the
+        # CPU at inference (sgn.sparse.point_mlp), the op-by-op form where gradients flow
+        uniq, h = point_mlp_voxelize(points, points_batch, self.lower, self.upper, self.grid_size, batch_size,
+                                     self.voxel_size, 1e-4, lin1.weight, lin1.bias, norm.weight, norm.bias, norm.eps)
         # the MLP's last Linear commutes with the voxel mean (every voxel holds a point), so it
         # runs on the N_v means instead of the P points: one [P, 16] pass fewer
-        vox = lin2(scatter_mean(h, inverse, n_vox))
-        return SparseTensor(vox, uniq, self.grid_size, batch_size, check=False)
+        return SparseTensor(lin2(h), uniq, self.grid_size, batch_size, check=False)
 
 
 class SVPN(nn.Module):

@@ -76,6 +76,12 @@ def register() -> None:
         B, X, Y, Z, _ = x.shape
         return x.new_empty(B, 2 * X, 2 * Y, 2 * Z, weight.shape[0])
 
+    @torch.library.register_fake(lib + "point_mlp_voxelize")
+    def _(points, points_batch, lower, upper, grid_size, batch_size, voxel_size, box_eps, weight, bias, norm_weight,
+          norm_bias, eps):
+        u = torch.library.get_ctx().new_dynamic_size()
+        return points.new_empty(u, 4, dtype=torch.int32), points.new_empty(u, weight.shape[0])
+
     @torch.library.register_fake(lib + "voxelize")
     def _(points, voxel_size, range_min, grid_size, point_axes, max_voxels, max_points, empty_mean=False,
           voxel_dtype=None):

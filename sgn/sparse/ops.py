@@ -155,6 +155,9 @@ set_cuda_conv_algo(os.environ.get("SGN_CUDA_CONV_ALGO", "auto"))
 OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_forward", "conv_weight_grad",
        "pool_forward", "pool_max_backward", "scatter_sum", "scatter_count", "scatter_max", "unique_coords", "upsample_head",
        "voxelize")
+# ops with a CPU kernel alone: on other devices the torch reference serves them (by design, so
+# missing_kernels does not list them)
+CPU_ONLY_OPS = ("point_mlp_voxelize",)
 
 subm_map = _dispatch("subm_map")
 conv_map = _dispatch("conv_map")
@@ -169,3 +172,4 @@ scatter_max = _dispatch("scatter_max")
 unique_coords = _dispatch("unique_coords")
 upsample_head = _dispatch("upsample_head")
 voxelize = _dispatch("voxelize")
+point_mlp_voxelize = _dispatch("point_mlp_voxelize")

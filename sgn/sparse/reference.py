@@ -221,6 +221,34 @@ def upsample_head(x: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.T
     return F.linear(h, weight, bias).contiguous()
 
 
+def point_mlp_voxelize(points: torch.Tensor, points_batch: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
+                       grid_size: list[int], batch_size: int, voxel_size: float, box_eps: float,
+                       weight: torch.Tensor, bias: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.Tensor,
+                       eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The SVPN's point voxeliser: the points strictly inside ``(lower + box_eps, upper - box_eps)``,
+    their voxels ``floor(grid_size * (p - lower) / (upper - lower))`` (clamped to the grid) as
+    ``coords [N_v, 4]`` int32 sorted by (b, x, y, z), and per voxel the mean over its points of
+    ``relu(layer_norm(Linear([p, p - mean of the voxel's p, p - (lower + voxel * voxel_size)])))``:
+    ``[N_v, C]``."""
+    dims = torch.tensor(grid_size, dtype=points.dtype, device=points.device)
+    keep = ((points > lower + box_eps) & (points < upper - box_eps)).all(1)
+    p = points[keep]
+    b = points_batch[keep].long()
+    idx = torch.floor(dims * (p - lower) / (upper - lower)).long()
+    idx = torch.minimum(idx.clamp_min(0), dims.long() - 1)
+    coords = torch.cat([b[:, None], idx], 1).int()
+    if coords.shape[0] == 0:
+        return coords.new_zeros(0, 4), points.new_zeros(0, weight.shape[0])
+    uniq, inverse, count = unique_coords(coords)
+    n = uniq.shape[0]
+    count = count.clamp_min(1).to(p.dtype).unsqueeze(1)
+    centre = scatter_sum(p, inverse, n) / count
+    corner = lower + idx.to(p.dtype) * voxel_size
+    h = F.relu(F.layer_norm(F.linear(torch.cat([p, p - centre[inverse], p - corner], 1), weight, bias),
+                            (weight.shape[0],), norm_weight, norm_bias, eps))
+    return uniq, scatter_sum(h, inverse, n) / count
+
+
 def voxelize(points: torch.Tensor, voxel_size: list[float], range_min: list[float], grid_size: list[int],
              point_axes: list[int], max_voxels: int, max_points: int, empty_mean: bool = False,
              voxel_dtype: torch.dtype | None = None

@@ -58,7 +58,11 @@ def op_cases(n_sites: int, ops=None):
           True, torch.float32)),
         ("upsample_head", OPS.upsample_head,
          (x5, torch.ones(5), torch.zeros(5), torch.randn(7, 5), torch.randn(7), 1e-5)),
-    ]
+    ] + ([] if ops is not None else [  # CPU-only ops (no simulated CUDA kernel)
+        ("point_mlp_voxelize", OPS.point_mlp_voxelize,
+         (torch.rand(n, 3) * 3, torch.zeros(n, dtype=torch.long), torch.zeros(3), torch.full((3,), 3.0), [6, 6, 6],
+          1, 0.5, 1e-4, torch.randn(4, 9), torch.randn(4), torch.ones(4), torch.zeros(4), 1e-5)),
+    ])
 
 
 CASES = [(n, name) for n in (60, 0) for name, _, _ in op_cases(60)]
