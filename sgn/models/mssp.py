@@ -15,6 +15,28 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 
+def conv1x1(x: torch.Tensor, conv: nn.Conv3d, channels_last: bool = False) -> torch.Tensor:
+    """``conv`` (1x1x1, stride 1) of a contiguous ``[B, Cin, X, Y, Z]`` as one matrix product:
+    torch's CPU conv3d takes its slow path for these shapes (16 GFLOP/s against 50+ for the
+    product). ``channels_last``: the output in channels-last 3D memory format, which the product
+    writes directly (the input read transposed). Other layouts run ``conv`` itself."""
+    B, C, X, Y, Z = x.shape
+    if not x.is_contiguous() or conv.kernel_size != (1, 1, 1) or conv.stride != (1, 1, 1) or conv.padding != (0, 0, 0):
+        out = conv(x)
+        return out.contiguous(memory_format=torch.channels_last_3d) if channels_last else out
+    w = conv.weight.view(conv.out_channels, C)
+    flat = x.view(B, C, X * Y * Z)
+    if channels_last:
+        out = torch.matmul(flat.transpose(1, 2), w.t())  # [B, S, Cout]
+        if conv.bias is not None:
+            out = out + conv.bias
+        return out.view(B, X, Y, Z, -1).permute(0, 4, 1, 2, 3)
+    out = torch.matmul(w, flat)  # [B, Cout, S]
+    if conv.bias is not None:
+        out = out + conv.bias.view(-1, 1)
+    return out.view(B, -1, X, Y, Z)
+
+
 class MPAC(nn.Module):
     """Mixture of anisotropic convolutions with residual (SPEC §8.1 step 2); ``[B,c,X,Y,Z]`` -> same."""
 
@@ -53,7 +75,7 @@ class MPAC(nn.Module):
         """
         B, _, X, Y, Z = x.shape
         n = len(self.kernels)
-        w = torch.softmax(self.conv_mx(x).view(B, 3, n, 1, X, Y, Z), dim=2)  # group g, kernel i
+        w = torch.softmax(conv1x1(x, self.conv_mx).view(B, 3, n, 1, X, Y, Z), dim=2)  # group g, kernel i
         y = x
         for group, convs, axis in self._stages():
             weight, bias = self._fused(convs, axis)
@@ -87,10 +109,11 @@ class ASPP(nn.Module):
         self.fusion = nn.Conv3d(c * len(self.dilations), channels, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x [B, c, X, Y, Z] -> [B, c, X, Y, Z]."""
-        r = self.reduce(x)
+        """x [B, c, X, Y, Z] -> [B, c, X, Y, Z] (channels-last 3D memory format: the output head
+        reads it so)."""
+        r = conv1x1(x, self.reduce)
         branches = [getattr(self, f"aspp_{d}")(r) for d in self.dilations]
-        return F.relu(self.fusion(torch.cat(branches, 1)))
+        return conv1x1(torch.cat(branches, 1), self.fusion, channels_last=True).relu_()
 
 
 class SDB(nn.Module):
@@ -103,8 +126,10 @@ class SDB(nn.Module):
         self.aspp = ASPP(channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x [B, c_in, X, Y, Z] -> [B, c, X, Y, Z]."""
-        return self.aspp(self.diffusion(self.conv_in(x)))
+        """x [B, c_in, X, Y, Z] -> [B, c, X, Y, Z]. A channels-last input (the model's
+        aggregation gives one: oneDNN's 3x3x3 conv is faster on it) leaves conv_in channels
+        last; the MPAC blocks take it contiguous."""
+        return self.aspp(self.diffusion(self.conv_in(x).contiguous()))
 
 
 class SparseMPAC(nn.Module):

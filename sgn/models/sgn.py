@@ -112,11 +112,14 @@ class SGN(nn.Module):
 
     def aggregate(self, x3d: torch.Tensor, seed_coords: torch.Tensor, seed_feats: torch.Tensor,
                   guidance: torch.Tensor) -> torch.Tensor:
-        """Seeds take the SGB features, the rest mlp_prior(F3D'); concat F_o -> [B, C+8, Xf, Yf, Zf]."""
+        """Seeds take the SGB features, the rest mlp_prior(F3D'); concat F_o -> [B, C+8, Xf, Yf, Zf]
+        in channels-last 3D memory format (concatenated channels last, no transposing copy of the
+        C prior channels; the MSSP's first conv is faster on it too)."""
         prior = self.mlp_prior(x3d.permute(0, 2, 3, 4, 1))  # [B, X, Y, Z, C]
         c = seed_coords.long()
-        vox = prior.index_put((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), seed_feats)
-        return torch.cat([vox.permute(0, 4, 1, 2, 3), guidance], 1)
+        # in place: the prior is the last Linear's output, which no backward reads
+        prior.index_put_((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), seed_feats)
+        return torch.cat([prior, guidance.permute(0, 2, 3, 4, 1)], -1).permute(0, 4, 1, 2, 3)
 
     def _stage(self, name: str):
         """Context of one forward stage; a no-op unless a profiler set ``self.stage_timer``."""
