@@ -16,10 +16,10 @@ import torch.nn.functional as F
 
 
 def conv1x1(x: torch.Tensor, conv: nn.Conv3d, channels_last: bool = False) -> torch.Tensor:
-    """``conv`` (1x1x1, stride 1) of a contiguous ``[B, Cin, X, Y, Z]`` as one matrix product:
-    torch's CPU conv3d takes its slow path for these shapes (16 GFLOP/s against 50+ for the
-    product). ``channels_last``: the output in channels-last 3D memory format, which the product
-    writes directly (the input read transposed). Other layouts run ``conv`` itself."""
+    """``conv`` (1x1x1, stride 1) of a contiguous ``[B, Cin, X, Y, Z]`` as a matrix product per
+    sample, ``W @ x`` (as fast as torch's CPU conv3d, which takes its slow path here), or with
+    ``channels_last`` the output in channels-last 3D memory format written directly, ``x^T @ W^T``
+    (1.7x faster than the conv plus a copy to channels last). Other layouts run ``conv``."""
     B, C, X, Y, Z = x.shape
     if not x.is_contiguous() or conv.kernel_size != (1, 1, 1) or conv.stride != (1, 1, 1) or conv.padding != (0, 0, 0):
         out = conv(x)
@@ -27,14 +27,15 @@ def conv1x1(x: torch.Tensor, conv: nn.Conv3d, channels_last: bool = False) -> to
     w = conv.weight.view(conv.out_channels, C)
     flat = x.view(B, C, X * Y * Z)
     if channels_last:
-        out = torch.matmul(flat.transpose(1, 2), w.t())  # [B, S, Cout]
-        if conv.bias is not None:
-            out = out + conv.bias
-        return out.view(B, X, Y, Z, -1).permute(0, 4, 1, 2, 3)
-    out = torch.matmul(w, flat)  # [B, Cout, S]
-    if conv.bias is not None:
-        out = out + conv.bias.view(-1, 1)
-    return out.view(B, -1, X, Y, Z)
+        outs = [F.linear(flat[b].t(), w, conv.bias) for b in range(B)]  # [S, Cout] each
+        return _stack(outs).view(B, X, Y, Z, -1).permute(0, 4, 1, 2, 3)
+    outs = [torch.mm(w, flat[b]) if conv.bias is None else torch.addmm(conv.bias[:, None], w, flat[b])
+            for b in range(B)]
+    return _stack(outs).view(B, -1, X, Y, Z)
+
+
+def _stack(ts: list[torch.Tensor]) -> torch.Tensor:
+    return ts[0].unsqueeze(0) if len(ts) == 1 else torch.stack(ts)
 
 
 class MPAC(nn.Module):
