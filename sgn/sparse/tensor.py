@@ -214,7 +214,7 @@ class SparseTensor:
         for i in range(1, self.ndim):
             site = site * self.spatial_shape[i] + c[:, 1 + i]
         out = self.features.new_zeros((self.batch_size, C, math.prod(self.spatial_shape)))
-        out = torch.ops.aten.index_put(out, [c[:, 0], None, site], self.features)
+        out = torch.ops.aten.index_put_(out, [c[:, 0], None, site], self.features)  # (a fresh tensor)
         return out.view((self.batch_size, C) + self.spatial_shape)
 
     @classmethod
