@@ -148,12 +148,12 @@ SCENES = {
                              shape=[720, 720], channels=32),
 }
 QUICK_SCENES = {  # --quick: a few thousand voxels
-    "kitti": dict(SCENES["kitti"], lower=(0.0, -6.0, -3.0), shape=[41, 240, 240],
-                  lidar=dict(KITTI_LIDAR, azimuths=200)),
-    "nuscenes": dict(SCENES["nuscenes"], lower=(-9.0, -9.0, -5.0), shape=[41, 240, 240],
-                     lidar=dict(NUSCENES_LIDAR, azimuths=400, sweeps=1)),
-    "nuscenes_pillars": dict(SCENES["nuscenes_pillars"], lower=(-9.0, -9.0, -5.0), shape=[240, 240],
-                             lidar=dict(NUSCENES_LIDAR, azimuths=400, sweeps=1)),
+    "kitti": dict(SCENES["kitti"], lower=(0.0, -3.0, -3.0), shape=[41, 120, 120],
+                  lidar=dict(KITTI_LIDAR, beams=32, azimuths=120)),
+    "nuscenes": dict(SCENES["nuscenes"], lower=(-4.5, -4.5, -5.0), shape=[41, 120, 120],
+                     lidar=dict(NUSCENES_LIDAR, beams=16, azimuths=240, sweeps=1)),
+    "nuscenes_pillars": dict(SCENES["nuscenes_pillars"], lower=(-4.5, -4.5, -5.0), shape=[120, 120],
+                             lidar=dict(NUSCENES_LIDAR, beams=16, azimuths=240, sweeps=1)),
 }
 
 # name -> (network over a namespace of layers, scene, what it is)
@@ -224,15 +224,15 @@ class Case:
             for m in self.net.modules():
                 if isinstance(m, _spconv_conv.SparseConvolution) and m.bias is not None:
                     m.training = True
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         with torch.no_grad():
             self.forward()
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.thread_time() - c
 
     def train_step(self) -> float:
         self.net.train()
         self.net.zero_grad(set_to_none=True)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         out, idx = self.forward()
         if idx is None:
             if self.dense_grad is None or self.dense_grad.shape != out.shape:
@@ -242,7 +242,7 @@ class Case:
         else:
             grad = site_gradient(idx, out.shape[1])
         out.backward(grad)
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.thread_time() - c
 
 
 def agreement(a: Case, b: Case) -> float:
@@ -306,7 +306,7 @@ def breakdown(case: Case) -> dict:
     finally:
         sgn_ops.conv_forward, sgn_ops.conv_weight_grad = f0, f1
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        wall = case.train_step()
+        wall = case.train_step()[0]
     parts = collections.Counter()
     for e in prof.events():
         t = e.self_cpu_time_total / 1e6
@@ -360,6 +360,7 @@ def main(argv=None) -> int:
     threads = {"sgn": [1, args.threads], "spconv": [1]}
     cache: dict[str, tuple] = {}
     torch.set_num_threads(1)
+    load_start = _loadavg()
     rate = gemm_rate()
     print(f"GEMM rate {rate / 1e9:.1f} GFLOP/s at 1 thread; " +
           ("spconv 2.3.8 beside sgn" if real is not None else f"spconv absent ({REAL_ERROR}): ours alone"))
@@ -376,21 +377,25 @@ def main(argv=None) -> int:
             agree = agreement(cases["spconv"], cases["sgn"]) if "spconv" in cases else None
             runs = [(lib, t) for lib in cases for t in threads[lib]]
             times = {mode: {f"{lib}_t{t}": [] for lib, t in runs} for mode in ("forward", "forward_backward")}
+            cpu = {mode: {f"{lib}_t1": [] for lib in cases} for mode in times}  # the main thread's CPU time
             for r in range(warmup + rounds):
                 for mode in times:
                     for lib, t in runs:
                         torch.set_num_threads(t)
                         case = cases[lib]
-                        dt = case.infer() if mode == "forward" else case.train_step()
+                        dt, dc = case.infer() if mode == "forward" else case.train_step()
                         if r >= warmup:
                             times[mode][f"{lib}_t{t}"].append(dt)
+                            if t == 1:
+                                cpu[mode][f"{lib}_t1"].append(dc)
             res = {"what": what, "scene": scene_name, "voxels": int(feats.shape[0]), "grid": scene["shape"],
-                   "max_rel_output_difference": agree, "seconds": times,
+                   "max_rel_output_difference": agree, "seconds": times, "cpu_seconds": cpu,
                    "median_s": {m: {k: statistics.median(v) for k, v in d.items()} for m, d in times.items()}}
             ratios = {}
             for mode, d in times.items():
                 if "spconv_t1" in d:
                     ratios[f"{mode}_spconv_over_sgn_t1"] = median_ratio(d["spconv_t1"], d["sgn_t1"])
+                    ratios[f"{mode}_spconv_over_sgn_t1_cpu"] = median_ratio(cpu[mode]["spconv_t1"], cpu[mode]["sgn_t1"])
                 ratios[f"{mode}_sgn_t1_over_t{args.threads}"] = median_ratio(d["sgn_t1"], d[f"sgn_t{args.threads}"])
             res["ratios"] = ratios
             if not args.no_breakdown:
@@ -402,7 +407,8 @@ def main(argv=None) -> int:
             for mode in ("forward", "forward_backward"):
                 m = med[mode]
                 sp = f"spconv {m['spconv_t1']:.3f} s / " if "spconv_t1" in m else ""
-                x = f" = {ratios[f'{mode}_spconv_over_sgn_t1']:.2f}x" if "spconv_t1" in m else ""
+                x = (f" = {ratios[f'{mode}_spconv_over_sgn_t1']:.2f}x (CPU time "
+                     f"{ratios[f'{mode}_spconv_over_sgn_t1_cpu']:.2f}x)" if "spconv_t1" in m else "")
                 line += (f" | {mode}: {sp}ours {m['sgn_t1']:.3f} s{x}, {args.threads} threads "
                          f"{m[f'sgn_t{args.threads}']:.3f} s ({ratios[f'{mode}_sgn_t1_over_t{args.threads}']:.2f}x)")
             print(line + (f" | outputs agree to {agree:.1e}" if agree is not None else ""), flush=True)
@@ -411,6 +417,7 @@ def main(argv=None) -> int:
     print_tables(results, args.threads)
     report = {"benchmark": "detector backbones, sgn.compat.spconv against spconv 2.3.8 CPU", "rounds": rounds,
               "threads": [1, args.threads], "gemm_gflops_per_s_t1": rate / 1e9, "backbones": results,
+              "load_average": {"start": load_start, "end": _loadavg()},
               "scenes": {k: {kk: vv for kk, vv in v.items()} for k, v in scenes.items()},
               "spconv": getattr(real, "__version__", "2.3.8") if real is not None else None,
               "spconv_error": REAL_ERROR or None, "torch": torch.__version__, "python": platform.python_version(),
@@ -423,10 +430,18 @@ def main(argv=None) -> int:
     return 0
 
 
+def _loadavg() -> list[float] | None:
+    """The 1 / 5 / 15 minute load averages (Linux): how busy a shared machine was."""
+    try:
+        return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return None
+
+
 def print_tables(results: dict, threads: int) -> None:
     """The README's tables: times and ratios, then the breakdown."""
-    print(f"\n| backbone | voxels | forward: spconv s | ours s | spconv / ours | forward + backward: spconv s "
-          f"| ours s | spconv / ours | ours, {threads} threads: forward | forward + backward |")
+    print(f"\n| backbone | voxels | forward: spconv s | ours s | spconv / ours (CPU time) | forward + backward: "
+          f"spconv s | ours s | spconv / ours (CPU time) | ours, {threads} threads: forward | forward + backward |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results.items():
         m, q = r["median_s"], r["ratios"]
@@ -434,7 +449,8 @@ def print_tables(results: dict, threads: int) -> None:
         for mode in ("forward", "forward_backward"):
             sp = m[mode].get("spconv_t1")
             cells += [f"{sp:.3f}" if sp else "-", f"{m[mode]['sgn_t1']:.3f}",
-                      f"{q[f'{mode}_spconv_over_sgn_t1']:.2f}x" if sp else "-"]
+                      f"{q[f'{mode}_spconv_over_sgn_t1']:.2f}x ({q[f'{mode}_spconv_over_sgn_t1_cpu']:.2f}x)"
+                      if sp else "-"]
         for mode in ("forward", "forward_backward"):
             cells.append(f"{m[mode][f'sgn_t{threads}']:.3f} s ({q[f'{mode}_sgn_t1_over_t{threads}']:.2f}x)")
         print("| " + " | ".join(cells) + " |")

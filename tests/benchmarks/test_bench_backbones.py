@@ -1,0 +1,40 @@
+"""benchmarks/bench_backbones.py runs (a quick in-process run of two backbones, one with a dense BEV
+output and one with a sparse one; ours alone where spconv is not installed, as in CI)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+
+import torch
+
+from tests.helpers import REPO
+
+
+def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("bench_backbones", os.path.join(REPO, "benchmarks",
+                                                                                  "bench_backbones.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "backbones.json"
+    threads = torch.get_num_threads()
+    try:
+        assert bench.main(["--quick", "--only", "second", "voxelnext", "--json", str(out)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.get_num_threads() == threads
+    report = json.loads(out.read_text())
+    assert set(report["backbones"]) == {"second", "voxelnext"} and report["rounds"] == 1
+    for r in report["backbones"].values():
+        assert r["voxels"] > 500
+        for mode in ("forward", "forward_backward"):
+            assert r["median_s"][mode]["sgn_t1"] > 0 and r["median_s"][mode]["sgn_t2"] > 0
+        b = r["breakdown_t1"]
+        assert b["conv_gflops_per_s"] > 0 and abs(sum(b["seconds"].values()) - b["total_s"]) < 1e-9
+        if bench.real is None:
+            assert r["max_rel_output_difference"] is None
+        else:
+            assert r["max_rel_output_difference"] < 1e-4 and r["ratios"]["forward_spconv_over_sgn_t1"] > 0
+    text = capsys.readouterr().out
+    assert "| backbone |" in text and "kernel maps" in text

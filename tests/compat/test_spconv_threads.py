@@ -1,0 +1,68 @@
+"""The six detector backbones of benchmarks/bench_backbones.py over sgn.compat.spconv give the same
+bits at one and two threads: the output, the input gradient and every sparse conv's weight
+gradient (the BatchNorm layers are torch's: their weight gradients sum over rows in a
+thread-dependent order, so those agree to float32 noise; eval mode, as torch's training-mode
+statistics are thread-dependent too)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+import sgn.compat.spconv as spconv
+from tests.compat.spconv_nets import (PartA2UNet, PillarBackbone8x, VoxelBackbone8x, VoxelNeXtBackbone,
+                                      VoxelResBackbone8x, fill_parameters)
+
+# name -> (network, spatial shape, input channels); the benchmark's channel plans at half width
+# (its CenterPoint encoder is second_res's network on another grid)
+NETS = {
+    "second": (lambda L: VoxelBackbone8x(L, 4, 8), [41, 48, 48], 4),
+    "second_res": (lambda L: VoxelResBackbone8x(L, 4, 8), [41, 48, 48], 4),
+    "voxelnext": (lambda L: VoxelNeXtBackbone(L, 5, 8), [41, 48, 48], 5),
+    "parta2": (lambda L: PartA2UNet(L, 4, 8), [41, 48, 48], 4),
+    "pillar": (lambda L: PillarBackbone8x(L, 16, 8), [64, 64], 16),
+}
+
+
+def surface_voxels(shape, channels: int, n: int, seed: int):
+    """About ``n`` voxels of two samples in clusters along a plane (neighbours, as a scan's)."""
+    g = torch.Generator().manual_seed(seed)
+    centres = torch.stack([torch.randint(0, s, (n // 20,), generator=g) for s in shape], 1)
+    if len(shape) == 3:
+        centres[:, 0] = torch.randint(0, 6, (n // 20,), generator=g)  # near the ground
+    pts = centres.repeat_interleave(20, 0) + torch.randint(-2, 3, (n // 20 * 20, len(shape)), generator=g)
+    pts = torch.minimum(pts.clamp_min(0), torch.tensor(shape) - 1)
+    b = torch.randint(0, 2, (pts.shape[0], 1), generator=g)
+    coords = torch.unique(torch.cat([b, pts], 1), dim=0).int().contiguous()
+    return torch.randn(coords.shape[0], channels, generator=g), coords
+
+
+@pytest.mark.parametrize("name", list(NETS))
+def test_backbone_is_bit_identical_at_one_and_two_threads(name):
+    make, shape, cin = NETS[name]
+    feats, coords = surface_voxels(shape, cin, 3000, seed=len(name))
+    prev = torch.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            net = make(spconv)
+            fill_parameters(net, seed=3)
+            net.eval()
+            f = feats.clone().requires_grad_(True)
+            out = net(spconv.SparseConvTensor(f, coords, shape, 2))
+            out = out[0] if isinstance(out, tuple) else (out if isinstance(out, torch.Tensor) else out.features)
+            out.backward(torch.ones_like(out).cumsum(0) % 3)
+            results.append({"output": out.detach(), "input grad": f.grad,
+                            **{n: p.grad for n, p in net.named_parameters()}})
+    finally:
+        torch.set_num_threads(prev)
+    one, two = results
+    norms = {n for n, m in make(spconv).named_modules() if isinstance(m, nn.BatchNorm1d)}
+    assert one["output"].abs().sum() > 0 and one["input grad"].abs().sum() > 0
+    for key in one:
+        if key.rsplit(".", 1)[0] in norms:
+            assert (one[key] - two[key]).abs().max() <= 1e-5 * one[key].abs().max() + 1e-6, key
+        else:
+            assert torch.equal(one[key], two[key]), key
