@@ -233,19 +233,18 @@ def load_package(cfg: Mapping[str, Any], path: str | os.PathLike, device: torch.
 
     path = Path(path)
     with tempfile.TemporaryDirectory(prefix="sgn-package-") as private:
-        if sha256 is None:
-            log.warning("loading %s: %s", path, NATIVE_CODE)
-            source = path
-        else:
-            source = pinned_copy(path, sha256, private)
-            log.info("%s: SHA-256 %s as pinned", path, sha256)
-        check_package_file(source)
-        try:
+        source = path if sha256 is None else pinned_copy(path, sha256, private)
+        try:  # errors name the file the user gave, not the private copy
+            check_package_file(source)  # a bad file is one line, without the warning before it
+            if sha256 is None:
+                log.warning("loading %s: %s", path, NATIVE_CODE)
+            else:
+                log.info("%s: SHA-256 %s as pinned", path, sha256)
             with _without_outdated_package_note():
                 package = PackagedModel(source, device)
-            package.path = path  # errors name the file the user gave, not the private copy
+            package.path = path
             package.check_config(cfg)
-        except ExportError as exc:
+        except (ExportError, InputError) as exc:
             raise InputError(str(exc).replace(str(source), str(path))) from None
     return package
 

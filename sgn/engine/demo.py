@@ -13,8 +13,8 @@
    to its ground truth;
 5. says where everything is and which ``sgn`` commands repeat each step.
 
-It runs with 2 intra-op threads (``--threads``), whatever the machine: the metrics' last
-digits depend on the thread count and on the CPU's kernels, not on anything else (README).
+It runs with one intra-op thread (``--threads``), whatever the machine: its digits depend on the
+thread count and on the CPU's kernels, not on anything else (README).
 
 ``--dataset nyuv2`` does the same indoors: synthetic rooms in the NYUv2 SSC layout (NYUtrain,
 held-out NYUtest), their 1:4 label cache, and the packaged ``sgn_tiny_nyuv2``.
@@ -51,7 +51,10 @@ BUDGETS: dict[str, tuple[str, int, int, int]] = {
 # epochs draws the curves' IoU / mIoU.
 DEMO_TRAIN = {"batch_size": 1, "lr": 5.0e-3, "warmup_iters": 10, "val_every": 10, "num_workers": 0}
 DEMO_FLIP_PROB = 0.5  # mirrored training frames: cars on both sides of the street (car IoU 9 -> 31 %)
-DEMO_THREADS = 2  # intra-op threads: the digits depend on the count (README, "Results"), so it is fixed
+# Intra-op threads, fixed: the digits depend on the count (README, "Results"). One thread, not the
+# two cores: on this project's shared 2-core machine one thread took 2.7 min and two 3.1-3.7 min
+# (a pool of two stalls at every barrier when another process holds a core).
+DEMO_THREADS = 1
 # NYUv2: (preset, train rooms, held-out rooms, epochs); lr 2e-3 (not tuned)
 NYU_BUDGETS: dict[str, tuple[str, int, int, int]] = {"default": ("small", 60, 12, 4), "quick": ("tiny", 2, 1, 1)}
 NYU_DEMO_TRAIN = {**DEMO_TRAIN, "lr": 2.0e-3, "val_every": 0}
@@ -316,7 +319,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device(parser, "cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=DEMO_THREADS,
-                        help=f"intra-op threads (default {DEMO_THREADS}; the metrics' last digits depend on it)")
+                        help=f"intra-op threads (default {DEMO_THREADS}, whatever the machine: the metrics' digits depend on it)")
     parser.add_argument("--dataset", default="semantickitti", choices=["semantickitti", "nyuv2"],
                         help="nyuv2: synthetic indoor rooms and sgn_tiny_nyuv2 (default: driving scenes, sgn_tiny)")
     add_no_progress(parser)

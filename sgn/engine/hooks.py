@@ -197,7 +197,8 @@ class Validation(Hook):
                **{k: result[k] for k in ("iou", "precision", "recall", "miou", "per_class_iou")}}
         self.logger.write(rec, p.global_iter, "val")
         if trainer.info.is_main:
-            log.info("epoch %d: val IoU %.2f  mIoU %.2f", p.epoch, 100 * result["iou"], 100 * result["miou"])
+            log.info("epoch %d: val IoU %.2f  mIoU %.2f (%d classes)", p.epoch, 100 * result["iou"],
+                     100 * result["miou"], len(result["per_class_iou"]))
         if value is not None and (best["value"] is None or value > best["value"]):
             p.best = {"metric": best["metric"], "value": float(value), "epoch": p.epoch - 1}
             trainer.save("best.pth")
@@ -220,6 +221,7 @@ class LearningCurves(Hook):
         self.title = title
         self.every_s = every_s
         self.t_last = time.monotonic()
+        self.stepped = False
 
     def draw(self) -> None:
         from sgn.engine.plots import plot_learning_curves
@@ -229,6 +231,7 @@ class LearningCurves(Hook):
             self.t_last = time.monotonic()
 
     def after_step(self, trainer: Any, step: Any) -> None:
+        self.stepped = True
         self.after_epoch(trainer)
 
     def after_epoch(self, trainer: Any) -> None:
@@ -236,7 +239,8 @@ class LearningCurves(Hook):
             self.draw()
 
     def after_train(self, trainer: Any) -> None:
-        self.draw()
+        if self.stepped or not self.path.is_file():  # a finished run resumed: nothing new to draw
+            self.draw()
 
 
 class EpochCheckpoint(Hook):

@@ -16,6 +16,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 CURVES = "curves.png"  # in a run's work dir
+# a title at a fixed height: placing it above the tick labels measures every axis (half the time
+# of a drawing of the curves, which are redrawn while a run trains)
+TITLE = {"fontsize": 10, "y": 1.01}
 
 
 def _figure(width: float, height: float):
@@ -92,20 +95,22 @@ def plot_learning_curves(log_path: str | Path, out: str | Path, title: str = "")
         ax_lr.plot(it, [r["lr"] for r in train], color="tab:purple", lw=1.5)
     for ax, name in ((ax_loss, "training loss"), (ax_terms, "loss terms")):
         ax.set_yscale("log")
-        ax.set_title(name + (f" (bold: mean of {window} iterations)" if window > 1 else ""), fontsize=10)
+        ax.set_title(name + (f" (bold: mean of {window} iterations)" if window > 1 else ""), **TITLE)
         if train:
             ax.legend(fontsize=8, loc="upper right")
-    ax_lr.set_title("learning rate", fontsize=10)
+    ax_lr.set_title("learning rate", **TITLE)
     ax_lr.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
     if val:
         vi = [r["global_iter"] for r in val]
-        for key, label, color in (("iou", "IoU (completion)", "tab:blue"), ("miou", "mIoU", "tab:red")):
+        k = len(val[-1].get("per_class_iou") or ())
+        miou = f"mIoU ({k} classes)" if k else "mIoU"
+        for key, label, color in (("iou", "IoU (completion)", "tab:blue"), ("miou", miou, "tab:red")):
             ax_val.plot(vi, [100 * r[key] for r in val], "o-", color=color, label=label)
         ax_val.legend(fontsize=8, loc="lower right")
         ax_val.set_ylim(0, 100)
-        ax_val.set_title("validation, %", fontsize=10)
+        ax_val.set_title("validation, %", **TITLE)
     else:
-        ax_val.set_title("validation: none yet (train.val_every)", fontsize=10)
+        ax_val.set_title("validation: none yet (train.val_every)", **TITLE)
         ax_val.set_yticks([])
     for ax in (ax_loss, ax_terms, ax_lr, ax_val):
         ax.set_xlabel("iteration", fontsize=9)

@@ -59,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder (benchmark submission layout)")
     add_data_root(parser)
-    parser.add_argument("--split", default="test", help="split to predict (default: test)")
+    parser.add_argument("--split", default=None,
+                        help="split to predict (default: test, the benchmark's; val: the held-out frames with labels)")
     parser.add_argument("--render", nargs="?", type=int, const=-1, default=0, metavar="N",
                         help="also write PNG renders (of the first N samples; all without N)")
     parser.add_argument("--html", nargs="?", type=int, const=-1, default=0, metavar="N",
@@ -98,7 +99,14 @@ def run(args: argparse.Namespace) -> int:
     info = init_distributed(args.device)
     try:
         predictor = predictor_from_args(cfg, args, info.device)
-        dataset = build_dataset(cfg["data"], args.split)
+        try:
+            dataset = build_dataset(cfg["data"], args.split or "test")
+        except FileNotFoundError as exc:
+            if args.split is not None:
+                raise
+            # a tree with train and val sequences only (synthetic data, a subset): say what was asked for
+            raise FileNotFoundError(f"{exc}; without --split, sgn predict predicts the test split (the "
+                                    "benchmark's); --split val predicts the held-out frames with labels") from None
         written = predict_split(predictor, cfg, dataset, args.out, info, render=args.render, html=args.html,
                                 progress=not args.no_progress, num_workers=args.num_workers)
         barrier(info)

@@ -127,3 +127,20 @@ def test_a_read_only_work_dir_is_refused_before_training(synthetic_root, tmp_pat
     monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
     _refused_before_work(capsys, monkeypatch, ["train", "--config", str(config), "--work-dir", str(ro / "w")],
                          ("sgn.engine.train", "build_trainer"), f"{ro}: is not writable (Read-only file system)")
+
+
+def test_other_libraries_info_logs_stay_out_of_a_commands_output():
+    """sgn's INFO lines are shown, other libraries' only from WARNING on (matplotlib's font cache
+    note once filled the demo's output); -v shows everything."""
+    import subprocess
+    import sys
+
+    from tests.helpers import REPO
+
+    code = ("import logging, sys; from sgn.cli import main; main(sys.argv[1:] + ['configs']); "
+            "logging.getLogger('matplotlib.font_manager').info('third-party note'); "
+            "logging.getLogger('sgn.engine.x').info('our note')")
+    for flags, third_party in (([], False), (["-v"], True)):
+        proc = subprocess.run([sys.executable, "-c", code, *flags], cwd=REPO, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert "our note" in proc.stderr and ("third-party note" in proc.stderr) == third_party, proc.stderr

@@ -23,9 +23,14 @@ def test_demo_quick_runs_end_to_end(tmp_path, capsys, monkeypatch, caplog):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "demo"
     threads = torch.get_num_threads()
-    assert main(["demo", "--quick", "--out", "demo", "--no-progress"]) == 0  # a relative --out
+    torch.set_num_threads(2)
+    try:
+        assert main(["demo", "--quick", "--out", "demo", "--no-progress"]) == 0  # a relative --out
+        restored = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(threads)
     printed = capsys.readouterr().out
-    assert "2 threads" in printed and torch.get_num_threads() == threads  # the demo's own count, then restored
+    assert "1 thread)" in printed and restored == 2  # the demo's own count whatever the process's, then restored
     assert "mIoU" in printed and "51.2 m" in printed and "render" in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert 0.0 <= metrics["iou"] <= 1.0 and "car" in metrics["per_class_iou"]

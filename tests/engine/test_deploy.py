@@ -165,7 +165,7 @@ def test_a_truncated_package_or_one_given_as_a_checkpoint_is_one_clear_line(expo
     msg = err(["predict", "--config", str(exported["config"]), "--split", "val", "--out", str(tmp_path / "p"),
                "--model", str(cut)])
     assert f"{cut} is not a whole model package (truncated or damaged" in msg and "this torch" not in msg, msg
-    assert "outdated" not in caplog.text
+    assert "outdated" not in caplog.text and "native code" not in caplog.text  # the one line, no warning first
     ev = ["eval", "--config", str(exported["config"]), "--split", "val", "--no-progress"]
     assert "is a model package: give it with --model" in err(ev + ["--checkpoint", str(exported["pt2"])])
     assert "--model takes a package from `sgn export` (.pt2)" in err(ev + ["--model", str(exported["ckpt"])])

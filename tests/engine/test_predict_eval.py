@@ -115,3 +115,13 @@ def test_any_predictor_plugs_into_predict_and_eval(synthetic_root, tmp_path):
     assert set(np.unique(raw)) == {SEMANTIC_KITTI.inverse[SEMANTIC_KITTI.names.index("road")]}
     metrics = evaluate_model(road_everywhere, cfg, dataset, DistInfo(), progress=False)
     assert metrics["num_samples"] == len(dataset) and 0 < metrics["per_class_iou"]["road"] < 1
+
+
+def test_predict_without_split_on_a_tree_without_test_sequences_says_what_it_predicts(trained, tmp_path, capsys):
+    """The default split is the benchmark's test split; on a train / val tree the error says so
+    and how to predict the held-out frames (docs/training.md's predict -> render example)."""
+    rc = main(["predict", "--config", str(trained["config"]), "--checkpoint", str(trained["ckpt"]),
+               "--out", str(tmp_path / "p"), "--no-progress", "--num-workers", "0"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.count("\n") == 0, err
+    assert "no semantickitti samples for split 'test'" in err and "--split val predicts the held-out frames" in err
