@@ -111,8 +111,14 @@ constexpr int64_t kPairChunk = 64;   // weight gradient: pairs per pass (their r
 constexpr int64_t kGroupChannels = 48;  // weight gradient: channel groups in multiples of every MR
 constexpr int64_t kListRows = 2048;  // weight gradient: map rows per chunk of the parallel list build
 
-// Output rows per forward tile: 512, fewer for large kernels (the tile's lists hold K x rows).
-inline int64_t tile_rows(int64_t K) { return std::max<int64_t>(64, std::min<int64_t>(512, 16384 / K)); }
+// Output rows per forward tile: 512, fewer for large kernels (the tile's lists hold K x rows), and
+// fewer for small convs so that each thread gets several tiles (tiles only split the rows: a
+// row's sum has the same order whatever its tile).
+inline int64_t tile_rows(int64_t K, int64_t n_out, int64_t threads) {
+  int64_t t = std::max<int64_t>(64, std::min<int64_t>(512, 16384 / K));
+  while (t > 64 && n_out < 8 * threads * t) t /= 2;
+  return t;
+}
 
 // Calls f(c, j) for the active entries j = row[c] >= 0 of one map row, c ascending: a bit mask of
 // the active columns built without branches, then walked bit by bit.
@@ -130,11 +136,13 @@ inline __attribute__((always_inline)) void for_each_active(const int32_t* row, i
   }
 }
 
-// out [n_out, cout] = bias + sum_k x[nbr[:, k']] @ w[k] (k' = K-1-k when reverse), in tiles.
+// out [n_out, cout] = bias + sum_k x[nbr[:, k']] @ w[k] (k' = K-1-k when reverse), in tiles (threads: how
+// many will run them).
 template <typename ParallelFor>
 void forward(const Kernels& kr, const float* x, const float* w, const float* bias, const int32_t* nbr, float* out,
-             int64_t n_out, int64_t K, int64_t cin, int64_t cout, bool reverse, const ParallelFor& parallel_for) {
-  const int64_t cols = kr.W * kr.NV, T = tile_rows(K), n_tiles = (n_out + T - 1) / T;
+             int64_t n_out, int64_t K, int64_t cin, int64_t cout, bool reverse, int64_t threads,
+             const ParallelFor& parallel_for) {
+  const int64_t cols = kr.W * kr.NV, T = tile_rows(K, n_out, threads), n_tiles = (n_out + T - 1) / T;
   parallel_for(n_tiles, [&](int64_t tile) {
     thread_local std::vector<int32_t> js, rs, cnt;
     js.resize(K * T), rs.resize(K * T), cnt.assign(K, 0);

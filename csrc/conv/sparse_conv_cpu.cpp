@@ -478,7 +478,7 @@ at::Tensor conv_forward_cpu(const at::Tensor& x, const at::Tensor& weight, const
   if (use_blocked(x, cout, algo, K == 1 && centre == 0)) {
     blocked::forward(*blocked::kernels(), x.data_ptr<float>(), weight.data_ptr<float>(),
                      b.defined() ? b.data_ptr<float>() : nullptr, nbr.data_ptr<int32_t>(), out.data_ptr<float>(),
-                     n_out, K, cin, cout, reverse, kRunChunks);
+                     n_out, K, cin, cout, reverse, at::get_num_threads(), kRunChunks);
     return out;
   }
   if (algo == 3) {
