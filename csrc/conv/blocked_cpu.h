@@ -233,8 +233,15 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
   while (K * n_groups < 4 * threads && units >= 2 * n_groups) n_groups *= 2;
   const int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
   const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
-  parallel_for(K * n_groups, [&](int64_t item) {
-    const int64_t k = item / n_groups, grp = item % n_groups;
+  // the largest items first (the threads take items as they free up: a large one last would
+  // leave the others idle); which thread sums an item does not change its sums
+  std::vector<int64_t> order(K * n_groups);
+  for (int64_t i = 0; i < K * n_groups; ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) {
+    return pl.start[a / n_groups + 1] - pl.start[a / n_groups] > pl.start[b / n_groups + 1] - pl.start[b / n_groups];
+  });
+  parallel_for(K * n_groups, [&](int64_t it) {
+    const int64_t item = order[it], k = item / n_groups, grp = item % n_groups;
     const int64_t ci0 = grp * group_ch, ci1 = std::min(cin, ci0 + group_ch);
     if (ci0 >= ci1) return;
     for (int64_t p0 = pl.start[k]; p0 < pl.start[k + 1]; p0 += kPairChunk) {
