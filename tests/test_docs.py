@@ -84,6 +84,10 @@ def blocks(doc: Path) -> list[Block]:
                 else:
                     b.skip_all = what
         out.append(b)
+    if doc.name == "README.md" and doc.parent == REPO and out and not (out[0].skip_all or out[0].run_by):
+        # README starts with its two set-up commands, unmarked: .ci/run runs the second, and
+        # tests/engine/test_demo.py the demo of the first (its --quick form)
+        out[0].skip_all = "the set-up commands: what .ci/run runs"
     return out
 
 
