@@ -4,6 +4,9 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <string>
+
+#include "common/cpu_isa.h"
 #include "op_schemas.h"
 
 #include <Python.h>
@@ -29,12 +32,15 @@ bool built_with_openmp() {
 #endif
 }
 int64_t num_threads() { return at::get_num_threads(); }
+// the vector kernels the CPU ops run: "avx512", "avx2" or "none" (common/cpu_isa.h)
+std::string cpu_kernels() { return sgn::cpu_avx512() ? "avx512" : sgn::cpu_avx2() ? "avx2" : "none"; }
 }  // namespace
 
 TORCH_LIBRARY(sgn, m) {
   m.def("built_with_cuda() -> bool", &built_with_cuda);
   m.def("built_with_openmp() -> bool", &built_with_openmp);
   m.def("num_threads() -> int", &num_threads);
+  m.def("cpu_kernels() -> str", &cpu_kernels);
   sgn::define_op_schemas(m);
 }
 

@@ -15,6 +15,7 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include "common/cpu_isa.h"
 #include "conv/blocked_cpu.h"
 #include "conv/conv.h"
 #include "conv/conv_rules.h"
@@ -332,8 +333,8 @@ blocked::Kernels avx2_kernels() {
 // The widest kernel this CPU runs for float32 with `cout` channels; null if none fits.
 template <typename F>
 F pick_fused(int64_t cout, const F (&avx512)[2], const F (&avx2)[4], const F (&base)[4]) {
-  static const bool has512 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl");
-  static const bool has2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  static const bool has512 = cpu_avx512();
+  static const bool has2 = cpu_avx2();
   if (cout % 8 != 0 || cout > 32) return nullptr;
   if (has512 && cout % 16 == 0) return avx512[cout / 16 - 1];
   return (has2 ? avx2 : base)[cout / 8 - 1];
@@ -434,8 +435,8 @@ const blocked::Kernels* blocked::kernels() {
   static const Kernels* chosen = []() -> const Kernels* {
     static const Kernels a512 = avx512_kernels();
     static const Kernels a2 = avx2_kernels();
-    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl")) return &a512;
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return &a2;
+    if (cpu_avx512()) return &a512;
+    if (cpu_avx2()) return &a2;
     return nullptr;
   }();
   return chosen;

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "common/checks.h"
+#include "common/cpu_isa.h"
 #include "common/vec_cpu.h"
 #include "head/upsample_head.h"
 
@@ -220,7 +221,7 @@ SGN_HEAD_VARIANT(base, )
 #undef SGN_HEAD_VARIANT
 
 tile_f32_fn pick_tile_f32() {
-  static const bool has2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  static const bool has2 = cpu_avx2();
   return has2 ? &tile_f32_avx2 : &tile_f32_base;
 }
 

@@ -13,6 +13,7 @@
 #include <cmath>
 #include <vector>
 
+#include "common/cpu_isa.h"
 #include "common/grid.h"
 #include "common/vec_cpu.h"
 #include "hash/hash_table.h"
@@ -133,8 +134,8 @@ __attribute__((target("avx2,fma"))) void voxel_mlp_avx2(const VoxelMlp& m, const
 }
 
 voxel_fn pick_voxel_fn(int64_t C) {
-  static const bool has512 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl");
-  static const bool has2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  static const bool has512 = cpu_avx512();
+  static const bool has2 = cpu_avx2();
   if (C == 16 && has512) return voxel_mlp_avx512;
   if (C == 16 && has2) return voxel_mlp_avx2;
   return voxel_mlp_any;

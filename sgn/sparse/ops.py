@@ -58,7 +58,7 @@ def get_backend() -> str:
 
 
 def backend_info() -> dict:
-    """What was built and what runs: backend, extension, CUDA, OpenMP threads."""
+    """What was built and what runs: backend, extension, CUDA, OpenMP threads, CPU vector kernels."""
     info = {
         "backend": _backend,
         "extension": _C is not None,
@@ -70,6 +70,8 @@ def backend_info() -> dict:
     if _C is not None:
         info["openmp"] = bool(torch.ops.sgn.built_with_openmp())
         info["extension_threads"] = int(torch.ops.sgn.num_threads())
+        # AVX-512 / AVX2 / none: what the CPU has, capped by ATEN_CPU_CAPABILITY as ATen's are
+        info["cpu_kernels"] = str(torch.ops.sgn.cpu_kernels())
     else:
         info["extension_error"] = _EXT_ERROR
     return info

@@ -157,3 +157,47 @@ def test_blocked_algo_names_what_it_needs():
         torch.ops.sgn.conv_forward(x, w, None, nbr, -1, BLOCKED)
     with pytest.raises(RuntimeError, match="Cout a multiple of.*Cout 20"):
         torch.ops.sgn.conv_weight_grad(x.float(), torch.randn(5, 20), nbr, -1, BLOCKED)
+
+
+CAP_RUN = """
+import torch, sgn.sparse.ops as o
+torch.manual_seed(0)
+n, cin, cout, K = 3000, 48, 32, 27
+x = torch.randn(n, cin)
+w = torch.randn(K, cin, cout) / (cin * K) ** 0.5
+nbr = torch.randint(-n // 2, n, (n, K), dtype=torch.int32).clamp_min(-1)
+nbr[:, 13] = torch.arange(n, dtype=torch.int32)  # a submanifold map's centre: each row itself
+out = torch.ops.sgn.conv_forward(x, w, None, nbr, 13, 0)
+gw = torch.ops.sgn.conv_weight_grad(x, out, nbr, 13, 0)
+print(o.backend_info()["cpu_kernels"])
+print(torch.cat([out.flatten(), gw.flatten()]).double().numpy().tobytes().hex())
+"""
+
+
+def test_aten_cpu_capability_caps_the_cpu_kernels_as_it_caps_atens():
+    """ATEN_CPU_CAPABILITY picks sgn's vector kernels too (one setting for ATen and sgn, so that a
+    machine can sum as one of another instruction set does: docs/install.md); every choice gives
+    the same convs to float32 noise, and the blocked kernels the same bits at either width."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.helpers import REPO
+
+    runs = {}
+    for cap in (None, "avx512", "avx2", "default"):
+        env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+        if cap:
+            env["ATEN_CPU_CAPABILITY"] = cap
+        proc = subprocess.run([sys.executable, "-c", CAP_RUN], env=env, cwd=REPO, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        kernels, values = proc.stdout.split()
+        runs[cap] = (kernels, torch.frombuffer(bytearray.fromhex(values), dtype=torch.float64))
+    assert runs[None][0] in ("avx512", "avx2")  # (this file runs only where the blocked kernels do)
+    assert runs["avx512"][0] == runs[None][0]  # a cap above the CPU changes nothing
+    assert runs["avx2"][0] == "avx2" and runs["default"][0] == "none"
+    ref = runs["default"][1]
+    for cap, (_, v) in runs.items():
+        err = float((v - ref).abs().max() / ref.abs().max())
+        assert err < 1e-6, f"ATEN_CPU_CAPABILITY={cap}: {err:.2e} of the scale off the unvectorised kernels"
+    assert torch.equal(runs["avx2"][1], runs[None][1])
