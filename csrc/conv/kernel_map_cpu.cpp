@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include "common/bitmap_cpu.h"
 #include "conv/conv.h"
 #include "conv/map_rules.h"
 #include "hash/coord_hash.h"
@@ -142,8 +143,6 @@ inline void for_each_output(const int32_t* q, const AxisTable* ax, const int64_t
   }
 }
 
-constexpr int64_t kWordsPerChunk = 1 << 12;  // the output bitmap's words per parallel chunk
-
 }  // namespace
 
 // Output sites are the set bits of a bitmap over the output grid (every input marks the sites
@@ -184,28 +183,7 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
           __atomic_fetch_or(bw + (key >> 6), uint64_t(1) << (key & 63), __ATOMIC_RELAXED);
         });
     });
-    const int64_t n_chunks = (n_words + kWordsPerChunk - 1) / kWordsPerChunk;
-    std::vector<int64_t> chunk_count(n_chunks + 1, 0);
-    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
-      for (int64_t ch = a; ch < b; ++ch) {
-        int64_t t = 0;
-        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w)
-          t += __builtin_popcountll(bw[w]);
-        chunk_count[ch + 1] = t;
-      }
-    });
-    for (int64_t ch = 0; ch < n_chunks; ++ch) chunk_count[ch + 1] += chunk_count[ch];
-    m_out = chunk_count[n_chunks];
-    rank.resize(n_words);
-    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
-      for (int64_t ch = a; ch < b; ++ch) {
-        int64_t t = chunk_count[ch];
-        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w) {
-          rank[w] = t;
-          t += __builtin_popcountll(bw[w]);
-        }
-      }
-    });
+    m_out = bitmap_ranks(bw, n_words, rank);
   } else {
     std::vector<int64_t> cand;
     for (int64_t i = 0; i < n; ++i)
@@ -218,13 +196,7 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
   int32_t* oc = out_coords.data_ptr<int32_t>();
   int32_t* m = nbr.data_ptr<int32_t>();
   if (!bits.empty()) {
-    const uint64_t* bw = bits.data();
-    at::parallel_for(0, n_words, kWordsPerChunk, [&](int64_t a, int64_t b) {
-      for (int64_t w = a; w < b; ++w) {
-        int64_t r = rank[w];
-        for (uint64_t v = bw[w]; v; v &= v - 1) go.decode(w * 64 + __builtin_ctzll(v), oc + 4 * r++);
-      }
-    });
+    bitmap_for_each(bits.data(), rank.data(), n_words, [&](int64_t key, int64_t r) { go.decode(key, oc + 4 * r); });
   } else {
     at::parallel_for(0, m_out, 1024, [&](int64_t a, int64_t b) {
       for (int64_t q = a; q < b; ++q) go.decode(out_keys[q], oc + 4 * q);
@@ -233,7 +205,7 @@ std::tuple<at::Tensor, at::Tensor> conv_map_cpu(const at::Tensor& coords, at::In
   const int64_t* rk = rank.data();
   const uint64_t* bw = bits.data();
   auto row_of = [&](int64_t key) -> int64_t {
-    if (bw) return rk[key >> 6] + __builtin_popcountll(bw[key >> 6] & ((uint64_t(1) << (key & 63)) - 1));
+    if (bw) return bitmap_rank(bw, rk, key);
     return std::lower_bound(out_keys.begin(), out_keys.end(), key) - out_keys.begin();
   };
   if (bits.empty()) bw = nullptr;

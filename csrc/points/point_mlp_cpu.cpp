@@ -13,6 +13,7 @@
 #include <cmath>
 #include <vector>
 
+#include "common/bitmap_cpu.h"
 #include "common/cpu_isa.h"
 #include "common/grid.h"
 #include "common/vec_cpu.h"
@@ -24,7 +25,6 @@ namespace sgn {
 namespace {
 
 constexpr int64_t kNoVoxel = -1;
-constexpr int64_t kWordsPerChunk = 1 << 12;
 
 // The point MLP's parameters: the Linear's weight as [9, C], its bias, the LayerNorm's.
 struct VoxelMlp {
@@ -213,33 +213,12 @@ std::tuple<at::Tensor, at::Tensor> point_mlp_voxelize_cpu(const at::Tensor& poin
     uint64_t* bw = bits.data();
     for (int64_t i = 0; i < P; ++i)  // (one pass of ORs into a bitmap in cache: cheaper than atomics)
       if (key[i] >= 0) bw[key[i] >> 6] |= uint64_t(1) << (key[i] & 63);
-    const int64_t n_chunks = (n_words + kWordsPerChunk - 1) / kWordsPerChunk;
-    std::vector<int64_t> chunk_start(n_chunks + 1, 0);
-    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
-      for (int64_t ch = a; ch < b; ++ch) {
-        int64_t t = 0;
-        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w)
-          t += __builtin_popcountll(bw[w]);
-        chunk_start[ch + 1] = t;
-      }
-    });
-    for (int64_t ch = 0; ch < n_chunks; ++ch) chunk_start[ch + 1] += chunk_start[ch];
-    n_vox = chunk_start[n_chunks];
-    rank.resize(n_words);
-    at::parallel_for(0, n_chunks, 1, [&](int64_t a, int64_t b) {
-      for (int64_t ch = a; ch < b; ++ch) {
-        int64_t t = chunk_start[ch];
-        for (int64_t w = ch * kWordsPerChunk, e = std::min(n_words, w + kWordsPerChunk); w < e; ++w) {
-          rank[w] = t;
-          t += __builtin_popcountll(bw[w]);
-        }
-      }
-    });
+    n_vox = bitmap_ranks(bw, n_words, rank);
     at::parallel_for(0, P, 8192, [&](int64_t a, int64_t b) {
       for (int64_t i = a; i < b; ++i) {
         const int64_t k = key[i];
         voxel[i] = k < 0 ? kNoVoxel
-                         : rank[k >> 6] + __builtin_popcountll(bw[k >> 6] & ((uint64_t(1) << (k & 63)) - 1));
+                         : bitmap_rank(bw, rank.data(), k);
       }
     });
   } else {
@@ -255,12 +234,7 @@ std::tuple<at::Tensor, at::Tensor> point_mlp_voxelize_cpu(const at::Tensor& poin
   if (n_vox == 0) return {coords, out};
   int32_t* oc = coords.data_ptr<int32_t>();
   if (!bits.empty()) {
-    at::parallel_for(0, n_words, kWordsPerChunk, [&](int64_t a, int64_t b) {
-      for (int64_t w = a; w < b; ++w) {
-        int64_t r = rank[w];
-        for (uint64_t v = bits[w]; v; v &= v - 1) g.decode(w * 64 + __builtin_ctzll(v), oc + 4 * r++);
-      }
-    });
+    bitmap_for_each(bits.data(), rank.data(), n_words, [&](int64_t key, int64_t r) { g.decode(key, oc + 4 * r); });
   } else {
     at::parallel_for(0, n_vox, 4096, [&](int64_t a, int64_t b) {
       for (int64_t q = a; q < b; ++q) g.decode(vkeys[q], oc + 4 * q);
