@@ -3,7 +3,7 @@ SECOND voxel backbone, a CenterPoint encoder with residual blocks, a U-Net with 
 a 2D pillar backbone) go through ``torch.export`` with a dynamic voxel count (no data-dependent
 guard), equal eager for other voxel counts; their AOTInductor packages run in a fresh process that
 imports only torch and sgn._C and from examples/cpp/sgn_run.cpp; ``torch.compile`` runs them
-without recompiling across voxel counts; their results are bit-identical at 1 and 2 threads."""
+without recompiling across voxel counts (their bits at 1 and 2 threads: test_spconv_threads.py)."""
 
 from __future__ import annotations
 
@@ -137,35 +137,6 @@ def test_packages_run_from_the_cpp_example(packages, sgn_run, tmp_path):
         (got,) = torch.load(tmp_path / "out.pt")
         with torch.no_grad():
             torch.testing.assert_close(got, build(name)(*args), rtol=1e-5, atol=1e-5, msg=name)
-
-
-@pytest.mark.parametrize("name", list(NETWORKS))
-def test_forward_and_gradients_are_bit_identical_at_one_and_two_threads(name):
-    """Everything sgn computes is the same at 1 and 2 threads: the output, the input gradient and
-    every sparse conv's weight gradient, bit for bit (spconv 2.3.8's CPU build is not:
-    benchmarks/check_spconv_cpu_threads.py). torch's own BatchNorm1d sums its weight gradient in
-    a thread-dependent order (as its training-mode statistics): those agree to float32 noise."""
-    prev = torch.get_num_threads()
-    results = []
-    try:
-        for threads in (1, 2):
-            torch.set_num_threads(threads)
-            model = build(name)
-            feats, coords = voxels(name, 2500, seed=50)
-            feats.requires_grad_(True)
-            out = model(feats, coords)
-            out.backward(torch.ones_like(out).cumsum(0) % 3)
-            results.append({"output": out.detach(), "input grad": feats.grad,
-                            **{n: p.grad for n, p in model.named_parameters()}})
-    finally:
-        torch.set_num_threads(prev)
-    one, two = results
-    norms = {n for n, m in build(name).named_modules() if isinstance(m, torch.nn.BatchNorm1d)}
-    for key in one:
-        if key.rsplit(".", 1)[0] in norms:
-            assert (one[key] - two[key]).abs().max() <= 1e-5 * one[key].abs().max() + 1e-6, key
-        else:
-            assert torch.equal(one[key], two[key]), key
 
 
 def test_exported_network_refuses_a_frame_whose_strided_layer_keeps_no_site():

@@ -1,4 +1,5 @@
-"""The six detector backbones of benchmarks/bench_backbones.py over sgn.compat.spconv give the same
+"""The detector backbones of benchmarks/bench_backbones.py (among them the four networks that
+tests/compat/test_spconv_export.py deploys) over sgn.compat.spconv give the same
 bits at one and two threads: the output, the input gradient and every sparse conv's weight
 gradient (the BatchNorm layers are torch's: their weight gradients sum over rows in a
 thread-dependent order, so those agree to float32 noise; eval mode, as torch's training-mode
