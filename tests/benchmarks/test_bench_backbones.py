@@ -3,20 +3,15 @@ output and one with a sparse one; ours alone where spconv is not installed, as i
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 
 import torch
 
-from tests.helpers import REPO
+from tests.helpers import load_benchmark
 
 
 def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("bench_backbones", os.path.join(REPO, "benchmarks",
-                                                                                  "bench_backbones.py"))
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_backbones")
     out = tmp_path / "backbones.json"
     threads = torch.get_num_threads()
     try:

@@ -4,31 +4,23 @@ run in benchmarks/device_check.sh on a GPU machine.)"""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
 import sys
 
-from tests.helpers import REPO
-
-
-def load(name: str):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "benchmarks", f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.helpers import REPO, load_benchmark
 
 
 def test_training_step_benchmark_runs_on_sgn_tiny_with_a_batch_of_two():
-    bench = load("bench_train")
+    bench = load_benchmark("bench_train")
     r = bench.measure("sgn_tiny", 2, repeats=1, warmup=0, seed_ratio=0.1, device="cpu", amp=None)
     assert r["batch"] == 2 and r["step_s"] > 0 and r["peak_mem_bytes"] is None and r["seeds"] > 0
     assert "sgn_tiny" in bench.fmt_table([r])
 
 
 def test_device_summary_reads_the_check_results(tmp_path):
-    summary = load("device_summary")
+    summary = load_benchmark("device_summary")
     case = lambda name, ours, ref: {"case": name, "ours": {"fwd_ms": ours, "fwd_bwd_ms": 2 * ours},  # noqa: E731
                                     "spconv": {"fwd_ms": ref, "fwd_bwd_ms": 2 * ref}}
     (tmp_path / "sparse_conv_cuda.json").write_text(json.dumps({"conv": [

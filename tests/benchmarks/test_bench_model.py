@@ -2,21 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-import os
-
-from tests.helpers import REPO
-
-
-def load_bench():
-    spec = importlib.util.spec_from_file_location("bench_model", os.path.join(REPO, "benchmarks", "bench_model.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.helpers import load_benchmark
 
 
 def test_bench_case_reports_every_stage_and_calibrated_seeds():
-    bench = load_bench()
+    bench = load_benchmark("bench_model")
     r = bench.run_case("sgn_tiny", False, repeats=1, warmup=0, seed_ratio=0.1, device="cpu", threads=None)
     assert set(r["stages_s"]) == set(bench.STAGES)
     assert r["latency_s"] > 0 and r["peak_mem_bytes"] >= 0

@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 
 import torch
 
-from tests.helpers import REPO
+from tests.helpers import load_benchmark
 
 
 def test_quick_run_writes_every_case_and_the_w1_alternation(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location(
-        "bench_sparse_conv", os.path.join(REPO, "benchmarks", "bench_sparse_conv.py"))
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_sparse_conv")
     out = tmp_path / "sparse.json"
     threads = torch.get_num_threads()
     try:
