@@ -117,8 +117,6 @@ inline __attribute__((always_inline)) void voxel_mlp_vec(const VoxelMlp& m, cons
       acc[v] += y;
     }
   }
-  const float inv_n = 1.0f / (float)n;
-  (void)inv_n;
   for (int v = 0; v < NV; ++v) storev<W>(out + W * v, acc[v] / (float)n);
 }
 
@@ -217,8 +215,7 @@ std::tuple<at::Tensor, at::Tensor> point_mlp_voxelize_cpu(const at::Tensor& poin
     at::parallel_for(0, P, 8192, [&](int64_t a, int64_t b) {
       for (int64_t i = a; i < b; ++i) {
         const int64_t k = key[i];
-        voxel[i] = k < 0 ? kNoVoxel
-                         : bitmap_rank(bw, rank.data(), k);
+        voxel[i] = k < 0 ? kNoVoxel : bitmap_rank(bw, rank.data(), k);
       }
     });
   } else {
