@@ -45,7 +45,6 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 import torch  # noqa: E402
-from torch import nn  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
 from sgn.sparse import ops as sgn_ops  # noqa: E402
