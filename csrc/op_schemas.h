@@ -28,7 +28,11 @@ inline void define_op_schemas(torch::Library& m) {
         "int max_voxels, int max_points, bool empty_mean=False, ScalarType? voxel_dtype=None) -> "
         "(Tensor, Tensor, Tensor, Tensor)");
   m.def("upsample_head(Tensor x, Tensor norm_weight, Tensor norm_bias, Tensor weight, Tensor bias, float eps) -> Tensor");
-  // CPU only (other devices run the torch reference): sgn.sparse.point_mlp
+  // CPU only (other devices run the torch reference): sgn.sparse.batch_norm, sgn.sparse.point_mlp
+  m.def("batch_norm_relu(Tensor x, Tensor? weight, Tensor? bias, Tensor(a!)? running_mean, Tensor(b!)? running_var, "
+        "bool training, float momentum, float eps, bool relu) -> (Tensor, Tensor, Tensor)");
+  m.def("batch_norm_relu_backward(Tensor grad, Tensor x, Tensor y, Tensor? weight, Tensor mean, Tensor invstd, "
+        "bool training, bool relu, bool need_input, bool need_params) -> (Tensor, Tensor, Tensor)");
   m.def("point_mlp_voxelize(Tensor points, Tensor points_batch, Tensor lower, Tensor upper, int[] grid_size, "
         "int batch_size, float voxel_size, float box_eps, Tensor weight, Tensor bias, Tensor norm_weight, "
         "Tensor norm_bias, float eps) -> (Tensor, Tensor)");

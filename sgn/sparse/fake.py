@@ -76,6 +76,15 @@ def register() -> None:
         B, X, Y, Z, _ = x.shape
         return x.new_empty(B, 2 * X, 2 * Y, 2 * Z, weight.shape[0])
 
+    @torch.library.register_fake(lib + "batch_norm_relu")
+    def _(x, weight, bias, running_mean, running_var, training, momentum, eps, relu):
+        return torch.empty_like(x), x.new_empty(x.shape[1]), x.new_empty(x.shape[1])
+
+    @torch.library.register_fake(lib + "batch_norm_relu_backward")
+    def _(grad, x, y, weight, mean, invstd, training, relu, need_input, need_params):
+        params = x.shape[1] if need_params and weight is not None else 0
+        return (torch.empty_like(x) if need_input else x.new_empty(0)), x.new_empty(params), x.new_empty(params)
+
     @torch.library.register_fake(lib + "point_mlp_voxelize")
     def _(points, points_batch, lower, upper, grid_size, batch_size, voxel_size, box_eps, weight, bias, norm_weight,
           norm_bias, eps):

@@ -11,6 +11,7 @@ import math
 import torch
 from torch import nn
 
+from sgn.sparse import batch_norm
 from sgn.sparse import conv as F
 from sgn.sparse.conv import eager_under_dynamo
 from sgn.sparse import pool as P
@@ -222,13 +223,19 @@ class SparseSequential(nn.Sequential):
     """A ``Sequential`` over a ``SparseTensor``: sparse layers (any module that takes a
     ``SparseTensor``, including another ``SparseSequential``) get the tensor; every other
     module (``BatchNorm1d``, ``ReLU``, ``Dropout``, ``Linear``, ...) gets its ``[N, C]`` features,
-    and the result replaces them. A module that returns a dense tensor (``ToDense``, global
-    pools) ends the sparse part: what follows gets that tensor."""
+    and the result replaces them (a ``BatchNorm1d`` with the ``ReLU`` after it as one op:
+    sgn.sparse.batch_norm). A module that returns a dense tensor (``ToDense``, global pools) ends
+    the sparse part: what follows gets that tensor."""
 
     def forward(self, x):
-        for module in self:
-            if isinstance(x, SparseTensor) and not takes_sparse(module):
-                x = x.replace_features(module(x.features))
+        modules = list(self)
+        skip = False
+        for i, module in enumerate(modules):
+            if skip:  # a ReLU the BatchNorm1d before it took over (sgn.sparse.batch_norm)
+                skip = False
+            elif isinstance(x, SparseTensor) and not takes_sparse(module):
+                features, skip = batch_norm.feature_layer(modules, i, x.features)
+                x = x.replace_features(features)
             else:
                 x = module(x)
         return x

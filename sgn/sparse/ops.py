@@ -159,7 +159,7 @@ OPS = ("hash_build", "hash_query", "subm_map", "conv_map", "invert_map", "conv_f
        "voxelize")
 # ops with a CPU kernel alone: on other devices the torch reference serves them (by design, so
 # missing_kernels does not list them)
-CPU_ONLY_OPS = ("point_mlp_voxelize",)
+CPU_ONLY_OPS = ("batch_norm_relu", "batch_norm_relu_backward", "point_mlp_voxelize")
 
 subm_map = _dispatch("subm_map")
 conv_map = _dispatch("conv_map")
@@ -175,3 +175,5 @@ unique_coords = _dispatch("unique_coords")
 upsample_head = _dispatch("upsample_head")
 voxelize = _dispatch("voxelize")
 point_mlp_voxelize = _dispatch("point_mlp_voxelize")
+batch_norm_relu = _dispatch("batch_norm_relu")
+batch_norm_relu_backward = _dispatch("batch_norm_relu_backward")

@@ -221,6 +221,51 @@ def upsample_head(x: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.T
     return F.linear(h, weight, bias).contiguous()
 
 
+def batch_norm_relu(x: torch.Tensor, weight: torch.Tensor | None, bias: torch.Tensor | None,
+                    running_mean: torch.Tensor | None, running_var: torch.Tensor | None, training: bool,
+                    momentum: float, eps: float, relu: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """BatchNorm over the rows of ``x [N, C]`` (then ReLU when ``relu``): ``(y [N, C], mean [C],
+    invstd [C])``, the batch's statistics when ``training`` (the running ones updated in place with
+    the unbiased variance, as torch's BatchNorm does), else the running ones."""
+    if training:
+        mean, var = x.mean(0), x.var(0, unbiased=False)
+        if running_mean is not None and x.shape[0] > 0:
+            with torch.no_grad():
+                unbiased = x.var(0, unbiased=True) if x.shape[0] > 1 else torch.full_like(var, float("nan"))
+                running_mean.mul_(1 - momentum).add_(momentum * mean)
+                running_var.mul_(1 - momentum).add_(momentum * unbiased)
+    else:
+        mean, var = running_mean.clone(), running_var
+    invstd = torch.rsqrt(var + eps)
+    scale = invstd if weight is None else invstd * weight
+    shift = -mean * scale if bias is None else bias - mean * scale
+    y = x * scale + shift
+    return (y.relu() if relu else y), mean, invstd
+
+
+def batch_norm_relu_backward(grad: torch.Tensor, x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor | None,
+                             mean: torch.Tensor, invstd: torch.Tensor, training: bool, relu: bool, need_input: bool,
+                             need_params: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The gradients of :func:`batch_norm_relu` for ``grad [N, C]`` of ``y``: ``(grad_x [N, C] (or
+    [0] when not ``need_input``), grad_weight [C], grad_bias [C] (or [0] each when not
+    ``need_params`` or without a weight))."""
+    g = grad.masked_fill(y <= 0, 0) if relu else grad  # torch's threshold_backward (a NaN y passes)
+    xhat = (x - mean) * invstd
+    gw = (g * xhat).sum(0)
+    gb = g.sum(0)
+    a = invstd if weight is None else invstd * weight
+    if not need_input:
+        dx = x.new_empty(0)
+    elif training:
+        n = max(x.shape[0], 1)
+        dx = (g - gb / n - xhat * (gw / n)) * a
+    else:
+        dx = g * a
+    if not need_params or weight is None:
+        gw, gb = x.new_empty(0), x.new_empty(0)
+    return dx, gw, gb
+
+
 def point_mlp_voxelize(points: torch.Tensor, points_batch: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
                        grid_size: list[int], batch_size: int, voxel_size: float, box_eps: float,
                        weight: torch.Tensor, bias: torch.Tensor, norm_weight: torch.Tensor, norm_bias: torch.Tensor,

@@ -511,3 +511,52 @@ def test_float16_cpu_ops_are_float32_rounded_once():
     got = sp.ops.conv_forward(x.half(), w.half(), None, nbr, 13)
     want = sp.ops.conv_forward(x.half().float(), w.half().float(), None, nbr, 13).half()
     assert got.dtype == torch.float16 and torch.equal(got, want)
+
+
+def test_sequential_runs_batchnorm_relu_as_one_op_with_torchs_values(monkeypatch):
+    """A BatchNorm1d (and the ReLU after it) in a SparseSequential runs sgn's fused op
+    (sgn.sparse.batch_norm); outputs, gradients, running buffers and num_batches_tracked are what
+    torch's modules give (they run where the fused op is off). A ReLU with a hook runs itself; a
+    BatchNorm with no ReLU after it runs fused alone."""
+    from torch import nn
+
+    from sgn.sparse import batch_norm
+
+    calls = []
+    fused = batch_norm.batch_norm_module
+    monkeypatch.setattr(batch_norm, "batch_norm_module", lambda bn, x, relu: calls.append(relu) or fused(bn, x, relu))
+    g = torch.Generator().manual_seed(0)
+    coords = torch.unique(torch.randint(0, 6, (200, 3), generator=g), dim=0)
+    coords = torch.cat([torch.zeros(coords.shape[0], 1, dtype=torch.long), coords], 1).int()
+    feats = torch.randn(coords.shape[0], 3, generator=g, dtype=torch.float64)
+
+    def net():
+        torch.manual_seed(1)
+        hooked = nn.ReLU()
+        hooked.register_forward_hook(lambda m, i, o: None)
+        return spconv.SparseSequential(
+            spconv.SubMConv3d(3, 8, 3, indice_key="s"), nn.BatchNorm1d(8, momentum=None), nn.ReLU(),
+            spconv.SubMConv3d(8, 8, 3, indice_key="s"), nn.BatchNorm1d(8), hooked,
+            spconv.SubMConv3d(8, 4, 3, indice_key="s"), nn.BatchNorm1d(4), nn.Sigmoid()).double()
+
+    results = []
+    for on in (True, False):
+        batch_norm.set_enabled(on)
+        try:
+            m = net()
+            for mode in ("train", "train", "eval"):
+                m.train(mode == "train")
+                x = sparse_input(feats, coords, [6, 6, 6], 1)
+                out = m(x)
+                out.features.backward(torch.ones_like(out.features))
+            results.append((out.features.detach(), x.features.grad, [p.grad for p in m.parameters()],
+                            [b.clone() for b in m.buffers()]))
+        finally:
+            batch_norm.set_enabled(True)
+    # BN + ReLU, BN (hooked ReLU), BN (Sigmoid after it), in the two training steps (eval: torch's)
+    assert calls == [True, False, False] * 2
+    (y, gx, gp, bufs), (ty, tgx, tgp, tbufs) = results
+    torch.testing.assert_close(y, ty, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(gx, tgx, rtol=1e-10, atol=1e-12)
+    for a, b in zip(gp + bufs, tgp + tbufs):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)

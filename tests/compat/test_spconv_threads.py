@@ -1,9 +1,12 @@
 """The detector backbones of benchmarks/bench_backbones.py (among them the four networks that
 tests/compat/test_spconv_export.py deploys) over sgn.compat.spconv give the same
 bits at one and two threads: the output, the input gradient and every sparse conv's weight
-gradient (the BatchNorm layers are torch's: their weight gradients sum over rows in a
-thread-dependent order, so those agree to float32 noise; eval mode, as torch's training-mode
-statistics are thread-dependent too)."""
+gradient (eval mode: the BatchNorm layers are torch's there, whose weight gradients sum over rows
+in a thread-dependent order, so those agree to float32 noise). In training mode a BatchNorm1d in a
+``SparseSequential`` runs sgn's fused BatchNorm + ReLU (sgn.sparse.batch_norm), whose sums do not
+depend on the thread count: the networks whose every BatchNorm is in one (not called by the
+network itself, as the residual blocks' ``self.bn1(out.features)`` is) train to the same bits,
+batch statistics and running buffers included."""
 
 from __future__ import annotations
 
@@ -60,10 +63,47 @@ def test_backbone_is_bit_identical_at_one_and_two_threads(name):
     finally:
         torch.set_num_threads(prev)
     one, two = results
-    norms = {n for n, m in make(spconv).named_modules() if isinstance(m, nn.BatchNorm1d)}
     assert one["output"].abs().sum() > 0 and one["input grad"].abs().sum() > 0
+    # eval mode: every BatchNorm is torch's
+    torch_norms = {n for n, m in make(spconv).named_modules() if isinstance(m, nn.BatchNorm1d)}
     for key in one:
-        if key.rsplit(".", 1)[0] in norms:
+        if key.rsplit(".", 1)[0] in torch_norms:
             assert (one[key] - two[key]).abs().max() <= 1e-5 * one[key].abs().max() + 1e-6, key
         else:
             assert torch.equal(one[key], two[key]), key
+
+
+def torch_batch_norms(net: nn.Module) -> set[str]:
+    """The BatchNorm1d layers the network calls itself (not from a SparseSequential)."""
+    inside = {f"{name}.{child}" if name else child for name, m in net.named_modules()
+              if isinstance(m, spconv.SparseSequential) for child, _ in m.named_children()}
+    return {n for n, m in net.named_modules() if isinstance(m, nn.BatchNorm1d) and n not in inside}
+
+
+@pytest.mark.parametrize("name", [n for n in NETS if not torch_batch_norms(NETS[n][0](spconv))])
+def test_backbone_trains_bit_identically_at_one_and_two_threads(name):
+    """Training mode, where every BatchNorm is in a SparseSequential: the output, every gradient
+    and every running buffer after two steps are the same bits at one and two threads."""
+    make, shape, cin = NETS[name]
+    feats, coords = surface_voxels(shape, cin, 3000, seed=len(name))
+    prev = torch.get_num_threads()
+    results = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            net = make(spconv)
+            fill_parameters(net, seed=3)
+            net.train()
+            for _ in range(2):
+                f = feats.clone().requires_grad_(True)
+                out = net(spconv.SparseConvTensor(f, coords, shape, 2))
+                out = out[0] if isinstance(out, tuple) else (out if isinstance(out, torch.Tensor) else out.features)
+                out.backward(torch.ones_like(out).cumsum(0) % 3)
+            results.append({"output": out.detach(), "input grad": f.grad,
+                            **{n: p.grad for n, p in net.named_parameters()}, **dict(net.named_buffers())})
+    finally:
+        torch.set_num_threads(prev)
+    one, two = results
+    assert one["output"].abs().sum() > 0
+    for key in one:
+        assert torch.equal(one[key], two[key]), key

@@ -59,6 +59,13 @@ def op_cases(n_sites: int, ops=None):
         ("upsample_head", OPS.upsample_head,
          (x5, torch.ones(5), torch.zeros(5), torch.randn(7, 5), torch.randn(7), 1e-5)),
     ] + ([] if ops is not None else [  # CPU-only ops (no simulated CUDA kernel)
+        ("batch_norm_relu", OPS.batch_norm_relu,
+         (feats, torch.ones(3), torch.zeros(3), torch.zeros(3), torch.ones(3), True, 0.1, 1e-3, True)),
+        ("batch_norm_relu eval", OPS.batch_norm_relu,
+         (feats, None, None, torch.zeros(3), torch.ones(3), False, 0.1, 1e-3, False)),
+        ("batch_norm_relu_backward", OPS.batch_norm_relu_backward,
+         (torch.randn(n, 3), feats, feats.relu(), torch.ones(3), torch.zeros(3), torch.ones(3), True, True, True,
+          True)),
         ("point_mlp_voxelize", OPS.point_mlp_voxelize,
          (torch.rand(n, 3) * 3, torch.zeros(n, dtype=torch.long), torch.zeros(3), torch.full((3,), 3.0), [6, 6, 6],
           1, 0.5, 1e-4, torch.randn(4, 9), torch.randn(4), torch.ones(4), torch.zeros(4), 1e-5)),

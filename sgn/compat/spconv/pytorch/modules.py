@@ -11,6 +11,7 @@ from torch import nn
 from torch.fx.experimental.symbolic_shapes import guard_or_true
 
 from sgn.compat.spconv.pytorch.core import SparseConvTensor
+from sgn.sparse import batch_norm
 
 
 class SparseModule(nn.Module):
@@ -89,14 +90,19 @@ class SparseSequential(SparseModule):
         self.add_module(name, module)
 
     def forward(self, input):
-        for module in self._modules.values():
-            if is_spconv_module(module):
+        modules = list(self._modules.values())
+        skip = False
+        for i, module in enumerate(modules):
+            if skip:  # a ReLU the BatchNorm before it took over
+                skip = False
+            elif is_spconv_module(module):
                 input = module(input)
             elif isinstance(input, SparseConvTensor):
                 # traced (torch.export / compile) with an unknown count: the layer runs, which on
                 # no rows gives what skipping it gives in eval (no rows)
                 if guard_or_true(input.indices.shape[0] != 0):
-                    input = input.replace_feature(module(input.features))
+                    features, skip = batch_norm.feature_layer(modules, i, input.features)
+                    input = input.replace_feature(features)
             else:
                 input = module(input)
         return input
