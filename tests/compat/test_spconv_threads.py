@@ -42,8 +42,10 @@ def surface_voxels(shape, channels: int, n: int, seed: int):
     return torch.randn(coords.shape[0], channels, generator=g), coords
 
 
-@pytest.mark.parametrize("name", list(NETS))
-def test_backbone_is_bit_identical_at_one_and_two_threads(name):
+def run_at_one_and_two_threads(name: str, training: bool, steps: int) -> tuple[dict, dict]:
+    """Network ``name`` built at one thread and at two, ``steps`` forward + backward steps each (in
+    training or eval mode; the gradients accumulate): per thread count, the last output, its input
+    gradient, every parameter gradient and every buffer."""
     make, shape, cin = NETS[name]
     feats, coords = surface_voxels(shape, cin, 3000, seed=len(name))
     prev = torch.get_num_threads()
@@ -53,19 +55,25 @@ def test_backbone_is_bit_identical_at_one_and_two_threads(name):
             torch.set_num_threads(threads)
             net = make(spconv)
             fill_parameters(net, seed=3)
-            net.eval()
-            f = feats.clone().requires_grad_(True)
-            out = net(spconv.SparseConvTensor(f, coords, shape, 2))
-            out = out[0] if isinstance(out, tuple) else (out if isinstance(out, torch.Tensor) else out.features)
-            out.backward(torch.ones_like(out).cumsum(0) % 3)
+            net.train(training)
+            for _ in range(steps):
+                f = feats.clone().requires_grad_(True)
+                out = net(spconv.SparseConvTensor(f, coords, shape, 2))
+                out = out[0] if isinstance(out, tuple) else (out if isinstance(out, torch.Tensor) else out.features)
+                out.backward(torch.ones_like(out).cumsum(0) % 3)
             results.append({"output": out.detach(), "input grad": f.grad,
-                            **{n: p.grad for n, p in net.named_parameters()}})
+                            **{n: p.grad for n, p in net.named_parameters()}, **dict(net.named_buffers())})
     finally:
         torch.set_num_threads(prev)
-    one, two = results
+    return results[0], results[1]
+
+
+@pytest.mark.parametrize("name", list(NETS))
+def test_backbone_is_bit_identical_at_one_and_two_threads(name):
+    one, two = run_at_one_and_two_threads(name, training=False, steps=1)
     assert one["output"].abs().sum() > 0 and one["input grad"].abs().sum() > 0
     # eval mode: every BatchNorm is torch's
-    torch_norms = {n for n, m in make(spconv).named_modules() if isinstance(m, nn.BatchNorm1d)}
+    torch_norms = {n for n, m in NETS[name][0](spconv).named_modules() if isinstance(m, nn.BatchNorm1d)}
     for key in one:
         if key.rsplit(".", 1)[0] in torch_norms:
             assert (one[key] - two[key]).abs().max() <= 1e-5 * one[key].abs().max() + 1e-6, key
@@ -84,26 +92,7 @@ def torch_batch_norms(net: nn.Module) -> set[str]:
 def test_backbone_trains_bit_identically_at_one_and_two_threads(name):
     """Training mode, where every BatchNorm is in a SparseSequential: the output, every gradient
     and every running buffer after two steps are the same bits at one and two threads."""
-    make, shape, cin = NETS[name]
-    feats, coords = surface_voxels(shape, cin, 3000, seed=len(name))
-    prev = torch.get_num_threads()
-    results = []
-    try:
-        for threads in (1, 2):
-            torch.set_num_threads(threads)
-            net = make(spconv)
-            fill_parameters(net, seed=3)
-            net.train()
-            for _ in range(2):
-                f = feats.clone().requires_grad_(True)
-                out = net(spconv.SparseConvTensor(f, coords, shape, 2))
-                out = out[0] if isinstance(out, tuple) else (out if isinstance(out, torch.Tensor) else out.features)
-                out.backward(torch.ones_like(out).cumsum(0) % 3)
-            results.append({"output": out.detach(), "input grad": f.grad,
-                            **{n: p.grad for n, p in net.named_parameters()}, **dict(net.named_buffers())})
-    finally:
-        torch.set_num_threads(prev)
-    one, two = results
+    one, two = run_at_one_and_two_threads(name, training=True, steps=2)
     assert one["output"].abs().sum() > 0
     for key in one:
         assert torch.equal(one[key], two[key]), key
