@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -47,6 +47,7 @@ sys.path.insert(0, str(REPO))
 import torch  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
+from benchmarks.report import write_report  # noqa: E402
 from sgn.sparse import ops as sgn_ops  # noqa: E402
 from tests.compat.spconv_nets import (PartA2UNet, PillarBackbone8x, VoxelBackbone8x, VoxelNeXtBackbone,  # noqa: E402
                                       VoxelResBackbone8x, fill_parameters)
@@ -359,7 +360,7 @@ def main(argv=None) -> int:
     threads = {"sgn": [1, args.threads], "spconv": [1]}
     cache: dict[str, tuple] = {}
     torch.set_num_threads(1)
-    load_start = _loadavg()
+    load_start = os.getloadavg()
     rate = gemm_rate()
     print(f"GEMM rate {rate / 1e9:.1f} GFLOP/s at 1 thread; " +
           ("spconv 2.3.8 beside sgn" if real is not None else f"spconv absent ({REAL_ERROR}): ours alone"))
@@ -416,25 +417,13 @@ def main(argv=None) -> int:
     print_tables(results, args.threads)
     report = {"benchmark": "detector backbones, sgn.compat.spconv against spconv 2.3.8 CPU", "rounds": rounds,
               "threads": [1, args.threads], "gemm_gflops_per_s_t1": rate / 1e9, "backbones": results,
-              "load_average": {"start": load_start, "end": _loadavg()},
+              "load_average": {"start": load_start, "end": os.getloadavg()},
               "scenes": {k: {kk: vv for kk, vv in v.items()} for k, v in scenes.items()},
               "spconv": getattr(real, "__version__", "2.3.8") if real is not None else None,
               "spconv_error": REAL_ERROR or None, "torch": torch.__version__, "python": platform.python_version(),
               "machine": platform.processor() or platform.machine()}
-    out = Path(args.json or REPO / "benchmarks" / "results" / "backbones_t1.json")
-    if not args.quick or args.json:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=1))
-        print(f"wrote {out}")
+    write_report(report, args.json, REPO / "benchmarks" / "results" / "backbones_t1.json", args.quick)
     return 0
-
-
-def _loadavg() -> list[float] | None:
-    """The 1 / 5 / 15 minute load averages (Linux): how busy a shared machine was."""
-    try:
-        return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
-    except OSError:
-        return None
 
 
 def print_tables(results: dict, threads: int) -> None:

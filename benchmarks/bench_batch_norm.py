@@ -18,7 +18,7 @@ Prints a table and writes JSON (default benchmarks/results/batch_norm_t1.json).
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import platform
 import statistics
 import sys
@@ -32,6 +32,7 @@ import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
+from benchmarks.report import write_report  # noqa: E402
 from sgn.sparse import batch_norm  # noqa: E402
 
 LAYERS = [(16, 78000), (32, 40000), (64, 16000), (128, 6000)]  # (channels, rows)
@@ -128,7 +129,7 @@ def main(argv=None) -> int:
 
     prev = torch.get_num_threads()
     rounds = 1 if args.quick else args.rounds
-    load_start = bb._loadavg()
+    load_start = os.getloadavg()
     try:
         layers = bench_layers(QUICK_LAYERS if args.quick else LAYERS, rounds, 3 if args.quick else 10)
         networks = bench_networks(["second"] if args.quick else NETWORKS, bb.QUICK_SCENES if args.quick else bb.SCENES,
@@ -137,14 +138,10 @@ def main(argv=None) -> int:
         torch.set_num_threads(prev)
         batch_norm.set_enabled(True)
     report = {"benchmark": "fused BatchNorm + ReLU against torch's BatchNorm1d + ReLU, training mode", "rounds": rounds,
-              "layers": layers, "networks": networks, "load_average": {"start": load_start, "end": bb._loadavg()},
+              "layers": layers, "networks": networks, "load_average": {"start": load_start, "end": os.getloadavg()},
               "torch": torch.__version__, "python": platform.python_version(),
               "machine": platform.processor() or platform.machine()}
-    out = Path(args.json or REPO / "benchmarks" / "results" / "batch_norm_t1.json")
-    if not args.quick or args.json:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=1))
-        print(f"wrote {out}")
+    write_report(report, args.json, REPO / "benchmarks" / "results" / "batch_norm_t1.json", args.quick)
     return 0
 
 

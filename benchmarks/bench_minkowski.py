@@ -18,7 +18,6 @@ Prints a table and writes JSON (default benchmarks/results/minkowski_t1.json).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -31,6 +30,7 @@ sys.path.insert(0, str(REPO))
 import torch  # noqa: E402
 
 import sgn.compat.MinkowskiEngine as ours  # noqa: E402
+from benchmarks.report import write_report  # noqa: E402
 from tests.compat.minkowski_nets import build  # noqa: E402
 
 try:  # the oracle, for timing (its own venv)
@@ -141,11 +141,8 @@ def main(argv=None) -> int:
         "minkowskiengine_error": REAL_ERROR or None, "torch": torch.__version__, "python": platform.python_version(),
         "machine": platform.processor() or platform.machine(), "backend": ours.__name__,
     }
-    out = Path(args.json or REPO / "benchmarks" / "results" / f"minkowski_t{args.threads}.json")
-    if not args.quick or args.json:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2))
-        print(f"wrote {out}")
+    write_report(report, args.json, REPO / "benchmarks" / "results" / f"minkowski_t{args.threads}.json", args.quick,
+                 indent=2)
     return 0
 
 

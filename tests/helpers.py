@@ -180,3 +180,16 @@ def load_benchmark(name: str):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def run_benchmark(bench, argv: list[str]) -> tuple[int, bool]:
+    """``bench.main(argv)`` (a module of :func:`load_benchmark`): its return code and whether it
+    left torch's thread count as it found it; the count is restored either way."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        rc = bench.main(argv)
+        return rc, torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(threads)

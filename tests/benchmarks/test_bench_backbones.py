@@ -5,20 +5,14 @@ from __future__ import annotations
 
 import json
 
-import torch
-
-from tests.helpers import load_benchmark
+from tests.helpers import load_benchmark, run_benchmark
 
 
 def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
     bench = load_benchmark("bench_backbones")
     out = tmp_path / "backbones.json"
-    threads = torch.get_num_threads()
-    try:
-        assert bench.main(["--quick", "--only", "second", "voxelnext", "--json", str(out)]) == 0
-    finally:
-        torch.set_num_threads(threads)
-    assert torch.get_num_threads() == threads
+    rc, kept_threads = run_benchmark(bench, ["--quick", "--only", "second", "voxelnext", "--json", str(out)])
+    assert rc == 0 and kept_threads
     report = json.loads(out.read_text())
     assert set(report["backbones"]) == {"second", "voxelnext"} and report["rounds"] == 1
     for r in report["backbones"].values():

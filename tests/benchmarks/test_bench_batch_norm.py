@@ -5,21 +5,15 @@ from __future__ import annotations
 
 import json
 
-import torch
-
 from sgn.sparse import batch_norm
-from tests.helpers import load_benchmark
+from tests.helpers import load_benchmark, run_benchmark
 
 
 def test_quick_run_times_the_layer_and_a_backbone_and_writes_its_report(tmp_path, capsys):
     bench = load_benchmark("bench_batch_norm")
     out = tmp_path / "batch_norm.json"
-    threads = torch.get_num_threads()
-    try:
-        assert bench.main(["--quick", "--json", str(out)]) == 0
-    finally:
-        torch.set_num_threads(threads)
-    assert torch.get_num_threads() == threads and batch_norm.enabled()
+    rc, kept_threads = run_benchmark(bench, ["--quick", "--json", str(out)])
+    assert rc == 0 and kept_threads and batch_norm.enabled()
     report = json.loads(out.read_text())
     assert [(r["channels"], r["rows"]) for r in report["layers"]] == bench.QUICK_LAYERS
     for r in report["layers"]:

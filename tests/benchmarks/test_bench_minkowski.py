@@ -5,19 +5,13 @@ from __future__ import annotations
 
 import json
 
-import torch
-
-from tests.helpers import load_benchmark
+from tests.helpers import load_benchmark, run_benchmark
 
 
 def test_quick_run_times_minkunet34c_and_writes_its_report(tmp_path, capsys):
     bench = load_benchmark("bench_minkowski")
     out = tmp_path / "minkowski.json"
-    threads = torch.get_num_threads()
-    try:
-        assert bench.main(["--quick", "--json", str(out)]) == 0
-    finally:
-        torch.set_num_threads(threads)
+    assert run_benchmark(bench, ["--quick", "--json", str(out)])[0] == 0
     report = json.loads(out.read_text())
     assert report["parameters"] == 37856052 and report["voxels"] > 500 and report["rounds"] == 1
     assert report["median_seconds"]["sgn.compat.MinkowskiEngine"] > 0

@@ -4,19 +4,13 @@ from __future__ import annotations
 
 import json
 
-import torch
-
-from tests.helpers import load_benchmark
+from tests.helpers import load_benchmark, run_benchmark
 
 
 def test_quick_run_writes_every_case_and_the_w1_alternation(tmp_path, capsys):
     bench = load_benchmark("bench_sparse_conv")
     out = tmp_path / "sparse.json"
-    threads = torch.get_num_threads()
-    try:
-        assert bench.main(["--quick", "--threads", "1", "--alternate", "2", "--json", str(out)]) == 0
-    finally:
-        torch.set_num_threads(threads)
+    assert run_benchmark(bench, ["--quick", "--threads", "1", "--alternate", "2", "--json", str(out)])[0] == 0
     report = json.loads(out.read_text())
     assert [r["case"][:3] for r in report["conv"]] == ["(a)", "(b)", "(d)", "(c)"]
     assert all(r["ours"]["fwd_bwd_ms"] > 0 for r in report["conv"])
