@@ -1,9 +1,10 @@
 // The fused BatchNorm (+ ReLU) on the CPU, rows of [N, C] features (the layout of sparse
 // features: a channel is a column). Rows go in chunks of about 8k values whose size depends on C
-// alone; a chunk's sums are taken in double, in row order, and the chunks' partials are merged in
-// chunk order, so the result is the same for any thread count and any vector width. The
-// statistics are two-pass per chunk (its mean, then its squared deviations, while the chunk is in
-// cache) merged with Chan's formula. The forward reads x twice (statistics, output) and writes y
+// alone; a chunk's per-channel sums run in row order (the statistics in double, the gradient sums
+// in T over 64-row blocks added in double), and the chunks' partials are merged in chunk order, so
+// the result is the same for any thread count and any vector width. The statistics are two-pass
+// per chunk (its mean, then its squared deviations, while the chunk is in cache) merged with
+// Chan's formula. The forward reads x twice (statistics, output) and writes y
 // once; the backward reads the gradient, x and y twice and writes the input gradient once. torch's
 // BatchNorm1d + ReLU pass over the data twice as often and write two temporaries more.
 #include <ATen/Parallel.h>
@@ -174,16 +175,16 @@ const Kernels<T>& kernels() {
   return k;
 }
 
+int64_t num_chunks(int64_t N, int64_t C) { return (N + chunk_rows(C) - 1) / chunk_rows(C); }
+
 // fn(chunk, first row, rows) over the chunks of N rows, in parallel.
 template <typename F>
 void for_each_chunk(int64_t N, int64_t C, const F& fn) {
-  const int64_t rows = chunk_rows(C), chunks = (N + rows - 1) / rows;
-  at::parallel_for(0, chunks, 1, [&](int64_t k0, int64_t k1) {
+  const int64_t rows = chunk_rows(C);
+  at::parallel_for(0, num_chunks(N, C), 1, [&](int64_t k0, int64_t k1) {
     for (int64_t k = k0; k < k1; ++k) fn(k, k * rows, std::min(rows, N - k * rows));
   });
 }
-
-int64_t num_chunks(int64_t N, int64_t C) { return (N + chunk_rows(C) - 1) / chunk_rows(C); }
 
 template <typename T>
 const T* data_or_null(const c10::optional<at::Tensor>& t) {
