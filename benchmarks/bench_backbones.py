@@ -20,7 +20,10 @@ Each round times, per backbone and mode, spconv at one thread, ours at one threa
 threads, one after the other (so that a slow moment of a shared machine hits all three); the
 modes are the forward (eval, no grad: inference) and forward + backward (training mode, the
 backward of a fixed gradient of the output: a training step without its loss). Medians over the
-rounds, ratios the median of the rounds' ratios. Then one profiled forward + backward of ours at
+rounds, ratios the median of the rounds' ratios. Every timed run also records the CPU time the
+hypervisor stole from the machine meanwhile (``/proc/stat``): on a shared 2-vCPU machine a
+stolen vCPU can add half to a two-thread run, so the two-thread scaling is given over all rounds
+and over the quiet ones (both runs lost at most 5 % of the machine's CPU time to steal). Then one profiled forward + backward of ours at
 one thread splits its time: kernel maps, conv kernels (forward, input gradient, weight gradient,
 their rate against this machine's GEMM), BatchNorm / ReLU, other torch ops, and Python (the
 unprofiled wall time less every op's time). Before timing, ours and spconv's outputs are compared
@@ -47,7 +50,7 @@ sys.path.insert(0, str(REPO))
 import torch  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
-from benchmarks.report import write_report  # noqa: E402
+from benchmarks.report import quiet, steal_seconds, write_report  # noqa: E402
 from sgn.sparse import ops as sgn_ops  # noqa: E402
 from tests.compat.spconv_nets import (PartA2UNet, PillarBackbone8x, VoxelBackbone8x, VoxelNeXtBackbone,  # noqa: E402
                                       VoxelResBackbone8x, fill_parameters)
@@ -378,25 +381,35 @@ def main(argv=None) -> int:
             runs = [(lib, t) for lib in cases for t in threads[lib]]
             times = {mode: {f"{lib}_t{t}": [] for lib, t in runs} for mode in ("forward", "forward_backward")}
             cpu = {mode: {f"{lib}_t1": [] for lib in cases} for mode in times}  # the main thread's CPU time
+            steal = {mode: {k: [] for k in d} for mode, d in times.items()}  # the machine's stolen CPU time
             for r in range(warmup + rounds):
                 for mode in times:
                     for lib, t in runs:
                         torch.set_num_threads(t)
                         case = cases[lib]
+                        s0 = steal_seconds()
                         dt, dc = case.infer() if mode == "forward" else case.train_step()
+                        s1 = steal_seconds()
                         if r >= warmup:
                             times[mode][f"{lib}_t{t}"].append(dt)
+                            steal[mode][f"{lib}_t{t}"].append(None if s0 is None else s1 - s0)
                             if t == 1:
                                 cpu[mode][f"{lib}_t1"].append(dc)
             res = {"what": what, "scene": scene_name, "voxels": int(feats.shape[0]), "grid": scene["shape"],
-                   "max_rel_output_difference": agree, "seconds": times, "cpu_seconds": cpu,
+                   "max_rel_output_difference": agree, "seconds": times, "cpu_seconds": cpu, "steal_seconds": steal,
                    "median_s": {m: {k: statistics.median(v) for k, v in d.items()} for m, d in times.items()}}
             ratios = {}
             for mode, d in times.items():
                 if "spconv_t1" in d:
                     ratios[f"{mode}_spconv_over_sgn_t1"] = median_ratio(d["spconv_t1"], d["sgn_t1"])
                     ratios[f"{mode}_spconv_over_sgn_t1_cpu"] = median_ratio(cpu[mode]["spconv_t1"], cpu[mode]["sgn_t1"])
-                ratios[f"{mode}_sgn_t1_over_t{args.threads}"] = median_ratio(d["sgn_t1"], d[f"sgn_t{args.threads}"])
+                one, many = "sgn_t1", f"sgn_t{args.threads}"
+                ratios[f"{mode}_sgn_t1_over_t{args.threads}"] = median_ratio(d[one], d[many])
+                calm = [i for i in range(len(d[one]))
+                        if quiet(steal[mode][one][i], d[one][i]) and quiet(steal[mode][many][i], d[many][i])]
+                ratios[f"{mode}_sgn_t1_over_t{args.threads}_quiet"] = (
+                    median_ratio([d[one][i] for i in calm], [d[many][i] for i in calm]) if calm else None)
+                ratios[f"{mode}_quiet_rounds"] = len(calm)
             res["ratios"] = ratios
             if not args.no_breakdown:
                 torch.set_num_threads(1)
@@ -410,11 +423,11 @@ def main(argv=None) -> int:
                 x = (f" = {ratios[f'{mode}_spconv_over_sgn_t1']:.2f}x (CPU time "
                      f"{ratios[f'{mode}_spconv_over_sgn_t1_cpu']:.2f}x)" if "spconv_t1" in m else "")
                 line += (f" | {mode}: {sp}ours {m['sgn_t1']:.3f} s{x}, {args.threads} threads "
-                         f"{m[f'sgn_t{args.threads}']:.3f} s ({ratios[f'{mode}_sgn_t1_over_t{args.threads}']:.2f}x)")
+                         f"{m[f'sgn_t{args.threads}']:.3f} s ({scaling(ratios, mode, args.threads, rounds)})")
             print(line + (f" | outputs agree to {agree:.1e}" if agree is not None else ""), flush=True)
     finally:
         torch.set_num_threads(prev_threads)
-    print_tables(results, args.threads)
+    print_tables(results, args.threads, rounds)
     report = {"benchmark": "detector backbones, sgn.compat.spconv against spconv 2.3.8 CPU", "rounds": rounds,
               "threads": [1, args.threads], "gemm_gflops_per_s_t1": rate / 1e9, "backbones": results,
               "load_average": {"start": load_start, "end": os.getloadavg()},
@@ -426,7 +439,15 @@ def main(argv=None) -> int:
     return 0
 
 
-def print_tables(results: dict, threads: int) -> None:
+def scaling(ratios: dict, mode: str, threads: int, rounds: int) -> str:
+    """``1.71x, quiet 1.86x (5 of 7)``: our one-thread time over the ``threads``-thread one in all
+    rounds, then in the rounds whose two runs lost little CPU time to steal (``quiet``)."""
+    q, n = ratios[f"{mode}_sgn_t1_over_t{threads}_quiet"], ratios[f"{mode}_quiet_rounds"]
+    return (f"{ratios[f'{mode}_sgn_t1_over_t{threads}']:.2f}x, quiet "
+            + (f"{q:.2f}x" if q is not None else "-") + f" ({n} of {rounds})")
+
+
+def print_tables(results: dict, threads: int, rounds: int) -> None:
     """The README's tables: times and ratios, then the breakdown."""
     print(f"\n| backbone | voxels | forward: spconv s | ours s | spconv / ours (CPU time) | forward + backward: "
           f"spconv s | ours s | spconv / ours (CPU time) | ours, {threads} threads: forward | forward + backward |")
@@ -440,7 +461,7 @@ def print_tables(results: dict, threads: int) -> None:
                       f"{q[f'{mode}_spconv_over_sgn_t1']:.2f}x ({q[f'{mode}_spconv_over_sgn_t1_cpu']:.2f}x)"
                       if sp else "-"]
         for mode in ("forward", "forward_backward"):
-            cells.append(f"{m[mode][f'sgn_t{threads}']:.3f} s ({q[f'{mode}_sgn_t1_over_t{threads}']:.2f}x)")
+            cells.append(f"{m[mode][f'sgn_t{threads}']:.3f} s ({scaling(q, mode, threads, rounds)})")
         print("| " + " | ".join(cells) + " |")
     if not any("breakdown_t1" in r for r in results.values()):
         return

@@ -1,9 +1,29 @@
-"""What the benchmark scripts share: writing their JSON report."""
+"""What the benchmark scripts share: writing their JSON report, the machine's stolen CPU time."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+
+
+def steal_seconds() -> float | None:
+    """CPU time the hypervisor has taken from this virtual machine's CPUs since boot, all CPUs
+    together (``/proc/stat``'s steal column, in clock ticks of usually 10 ms), or None where the
+    system does not say (not Linux). A stolen CPU runs nothing of ours: a timed run that saw steal
+    measured the host's contention as much as the code."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def quiet(steal: float | None, wall: float, max_share: float = 0.05) -> bool:
+    """Whether a run of ``wall`` seconds that saw ``steal`` seconds stolen (over all of the
+    machine's CPUs; None: unknown) lost at most ``max_share`` of the machine's CPU time to steal."""
+    return steal is None or steal <= max_share * wall * (os.cpu_count() or 1)
 
 
 def write_report(report: dict, json_arg: str | None, default: Path, quick: bool, indent: int = 1) -> None:

@@ -19,6 +19,10 @@ def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
         assert r["voxels"] > 500
         for mode in ("forward", "forward_backward"):
             assert r["median_s"][mode]["sgn_t1"] > 0 and r["median_s"][mode]["sgn_t2"] > 0
+            steal = r["steal_seconds"][mode]["sgn_t2"]
+            assert len(steal) == 1 and (steal[0] is None or steal[0] >= 0)
+            quiet = r["ratios"][f"{mode}_sgn_t1_over_t2_quiet"]
+            assert r["ratios"][f"{mode}_quiet_rounds"] in (0, 1) and (quiet is None or quiet > 0)
         b = r["breakdown_t1"]
         assert b["conv_gflops_per_s"] > 0 and abs(sum(b["seconds"].values()) - b["total_s"]) < 1e-9
         if bench.real is None:
@@ -26,4 +30,4 @@ def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
         else:
             assert r["max_rel_output_difference"] < 1e-4 and r["ratios"]["forward_spconv_over_sgn_t1"] > 0
     text = capsys.readouterr().out
-    assert "| backbone |" in text and "kernel maps" in text
+    assert "| backbone |" in text and "kernel maps" in text and "quiet" in text

@@ -1,0 +1,26 @@
+"""benchmarks/report.py: the stolen CPU time and which runs count as quiet."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+from benchmarks.report import quiet, steal_seconds
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/stat is Linux's")
+def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
+    a = steal_seconds()
+    sum(i * i for i in range(200_000))
+    b = steal_seconds()
+    assert isinstance(a, float) and 0 <= a <= b
+
+
+def test_a_run_is_quiet_when_steal_took_at_most_five_percent_of_the_machine():
+    cpus = os.cpu_count() or 1
+    assert quiet(None, 0.1)  # unknown: nothing to hold against the run
+    assert quiet(0.0, 0.1) and quiet(0.05 * 0.1 * cpus, 0.1)
+    assert not quiet(0.06 * 0.1 * cpus, 0.1)
+    assert quiet(0.06 * 0.1 * cpus, 0.1, max_share=0.1)
