@@ -10,8 +10,11 @@
 //   weight gradient: the map's pairs grouped by offset once (in parallel over fixed row chunks,
 //     each offset's pairs in row order); gw[k] in blocks of MR input channels x NV vectors of
 //     outputs, each summed in registers over the offset's pairs in row order, 64 pairs at a time.
-//     Work items are (offset, channel group). Every element of gw has one fixed reduction order,
-//     so the result is the same for any thread count, without per-chunk partial sums.
+//     Work items are (set of offsets, channel group), and an item walks the map's row chunks in
+//     order, each chunk's pairs of every offset of its set, so the chunk's rows of x and g are
+//     read from cache by all of them (one offset per item streamed all of x and g once per
+//     offset: memory-bound at two threads). Every element of gw has one fixed reduction order,
+//     so the result is the same for any thread count and any grouping, without partial sums.
 //
 // MR depends on NV (narrow convs get taller blocks: more independent accumulators, each
 // weight or gradient vector used by more rows). Vectors are GCC vector extensions of W floats
@@ -109,7 +112,7 @@ inline bool usable(int64_t cout) {
 
 constexpr int64_t kPairChunk = 64;   // weight gradient: pairs per pass (their rows stay in cache across blocks)
 constexpr int64_t kGroupChannels = 48;  // weight gradient: channel groups in multiples of every MR
-constexpr int64_t kListRows = 2048;  // weight gradient: map rows per chunk of the parallel list build
+constexpr int64_t kListRows = 512;   // weight gradient: map rows per chunk (list build, and the walk's cache window)
 
 // Output rows per forward tile: 512, fewer for large kernels (the tile's lists hold K x rows), and
 // fewer for small convs so that each thread gets several tiles (tiles only split the rows: a
@@ -177,24 +180,27 @@ void forward(const Kernels& kr, const float* x, const float* w, const float* bia
 }
 
 // The map's pairs grouped by offset, each group in row order: offset k's pairs are
-// (rows[p], cols[p]) for p in [start[k], start[k + 1]).
+// (rows[p], cols[p]) for p in [start[k], start[k + 1]); those of the map rows of chunk ch
+// (kListRows rows each) end at end[ch * K + k] (and begin where chunk ch - 1's end).
 struct PairLists {
-  std::vector<int64_t> start;
+  std::vector<int64_t> start, end;
   std::vector<int32_t> rows, cols;
+  int64_t n_chunks = 0;
 };
 
 // Built over fixed chunks of kListRows map rows (counts, then each chunk's place in each
 // offset's list, then the fill): the lists do not depend on the thread count.
 template <typename ParallelFor>
 PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const ParallelFor& parallel_for) {
-  const int64_t n_chunks = (n_out + kListRows - 1) / kListRows;
-  std::vector<int64_t> pos(n_chunks * K, 0);  // counts, then each chunk's first slot per offset
+  PairLists pl;
+  const int64_t n_chunks = pl.n_chunks = (n_out + kListRows - 1) / kListRows;
+  std::vector<int64_t>& pos = pl.end;  // counts, then each chunk's first slot, then its end, per offset
+  pos.assign(n_chunks * K, 0);
   parallel_for(n_chunks, [&](int64_t ch) {
     int64_t* cnt = pos.data() + ch * K;
     for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i)
       for_each_active(nbr + i * K, K, [&](int64_t c, int32_t) { ++cnt[c]; });
   });
-  PairLists pl;
   pl.start.assign(K + 1, 0);
   int64_t total = 0;
   for (int64_t k = 0; k < K; ++k) {
@@ -220,43 +226,80 @@ PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const Paralle
   return pl;
 }
 
+// The offsets 0 .. K-1 in n_sets sets of about equal pair counts (the largest offset first into
+// the lightest set, ties to the lower set; deterministic), each set's offsets ascending, the
+// heaviest set first.
+inline std::vector<std::vector<int64_t>> offset_sets(const std::vector<int64_t>& start, int64_t K, int64_t n_sets) {
+  std::vector<int64_t> by_size(K);
+  for (int64_t k = 0; k < K; ++k) by_size[k] = k;
+  auto size = [&](int64_t k) { return start[k + 1] - start[k]; };
+  std::stable_sort(by_size.begin(), by_size.end(), [&](int64_t a, int64_t b) { return size(a) > size(b); });
+  std::vector<std::vector<int64_t>> sets(n_sets);
+  std::vector<int64_t> load(n_sets, 0);
+  for (int64_t k : by_size) {
+    const int64_t s = std::min_element(load.begin(), load.end()) - load.begin();
+    sets[s].push_back(k);
+    load[s] += size(k);
+  }
+  std::vector<int64_t> order(n_sets);
+  for (int64_t s = 0; s < n_sets; ++s) order[s] = s;
+  std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return load[a] > load[b]; });
+  std::vector<std::vector<int64_t>> out;
+  for (int64_t s : order)
+    if (!sets[s].empty()) {
+      std::sort(sets[s].begin(), sets[s].end());
+      out.push_back(std::move(sets[s]));
+    }
+  return out;
+}
+
 // gw [K, cin, cout] += sum_i x[nbr[i, k]]^T g[i], into a zeroed gw (the caller's at::zeros). Work
-// items are (offset, channel group); the channel groups only split the work
-// (each gw element is summed over its offset's pairs in row order whatever the grouping).
+// items are (set of offsets, channel group), the heaviest first (the threads take items as they
+// free up); an item walks the row chunks in order and, in each, every offset of its set from
+// where it stopped: 64-pair blocks from start[k] on, whichever chunk they begin in, so neither the
+// sets, the channel groups nor the chunks change a sum (each gw element is summed over its
+// offset's pairs in row order, 64 at a time, in one order).
 template <typename ParallelFor>
 void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_t* nbr, float* gw, int64_t n_out,
                  int64_t K, int64_t cin, int64_t cout, int64_t threads, const ParallelFor& parallel_for) {
   const int64_t cols = kr.W * kr.NV;
   const int64_t units = (cin + kGroupChannels - 1) / kGroupChannels;
-  // enough items for the threads, channel groups of whole kGroupChannels units
+  // a set of offsets per thread (each thread one pass over x and g: more sets, more passes, and
+  // at two threads no faster), then channel groups of whole kGroupChannels units where the sets
+  // are fewer than the threads
+  const int64_t n_sets = std::min<int64_t>(K, std::max<int64_t>(threads, 1));
   int64_t n_groups = 1;
-  while (K * n_groups < 4 * threads && units >= 2 * n_groups) n_groups *= 2;
+  while (n_sets * n_groups < threads && units >= 2 * n_groups) n_groups *= 2;
   const int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
   const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
-  // the largest items first (the threads take items as they free up: a large one last would
-  // leave the others idle); which thread sums an item does not change its sums
-  std::vector<int64_t> order(K * n_groups);
-  for (int64_t i = 0; i < K * n_groups; ++i) order[i] = i;
-  std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) {
-    return pl.start[a / n_groups + 1] - pl.start[a / n_groups] > pl.start[b / n_groups + 1] - pl.start[b / n_groups];
-  });
-  parallel_for(K * n_groups, [&](int64_t it) {
-    const int64_t item = order[it], k = item / n_groups, grp = item % n_groups;
+  const std::vector<std::vector<int64_t>> sets = offset_sets(pl.start, K, n_sets);
+  const int64_t n_items = (int64_t)sets.size() * n_groups;
+  parallel_for(n_items, [&](int64_t item) {
+    const std::vector<int64_t>& set = sets[item / n_groups];
+    const int64_t grp = item % n_groups;
     const int64_t ci0 = grp * group_ch, ci1 = std::min(cin, ci0 + group_ch);
     if (ci0 >= ci1) return;
-    for (int64_t p0 = pl.start[k]; p0 < pl.start[k + 1]; p0 += kPairChunk) {
-      const int64_t np = std::min(kPairChunk, pl.start[k + 1] - p0);
-      const int32_t* rows = pl.rows.data() + p0;
-      const int32_t* cls = pl.cols.data() + p0;
-      for (int64_t c0 = 0; c0 < cout; c0 += cols) {
-        const int64_t nv = std::min(cols, cout - c0) / kr.W;
-        const int64_t MR = kr.wgrad_mr[nv - 1];
-        for (int64_t ci = ci0; ci < ci1; ci += MR) {
-          const int64_t m = std::min(MR, ci1 - ci);
-          kr.wgrad[m - 1][nv - 1](x + ci, cin, g + c0, cout, cls, rows, np, gw + (k * cin + ci) * cout + c0, cout);
+    thread_local std::vector<int64_t> next;  // per offset of the set: its next block's first pair
+    next.resize(set.size());
+    for (size_t s = 0; s < set.size(); ++s) next[s] = pl.start[set[s]];
+    for (int64_t ch = 0; ch < pl.n_chunks; ++ch)
+      for (size_t s = 0; s < set.size(); ++s) {
+        const int64_t k = set[s], stop = pl.end[ch * K + k], last = pl.start[k + 1];
+        for (int64_t& p0 = next[s]; p0 < stop; p0 += kPairChunk) {
+          const int64_t np = std::min(kPairChunk, last - p0);
+          const int32_t* rows = pl.rows.data() + p0;
+          const int32_t* cls = pl.cols.data() + p0;
+          for (int64_t c0 = 0; c0 < cout; c0 += cols) {
+            const int64_t nv = std::min(cols, cout - c0) / kr.W;
+            const int64_t MR = kr.wgrad_mr[nv - 1];
+            for (int64_t ci = ci0; ci < ci1; ci += MR) {
+              const int64_t m = std::min(MR, ci1 - ci);
+              kr.wgrad[m - 1][nv - 1](x + ci, cin, g + c0, cout, cls, rows, np, gw + (k * cin + ci) * cout + c0,
+                                      cout);
+            }
+          }
         }
       }
-    }
   });
 }
 

@@ -73,17 +73,19 @@ def test_blocked_conv_on_a_strided_map_and_its_transpose():
 
 
 def test_blocked_conv_is_bit_identical_for_any_thread_count():
-    """Several forward tiles and several pair chunks per offset: each output row and each
-    weight-gradient element has one summation order, whatever the threads do."""
+    """Several forward tiles, several pair chunks per offset and several of the weight gradient's
+    512-row chunks (its 64-pair blocks run across them; one to four sets of offsets for one to
+    four threads): each output row and each weight-gradient element has one summation order,
+    whatever the threads do."""
     dense, x, nbr, k, d, w, b = subm_case(2, (24, 20, 8), 40, 48, 3, 1, 0.3, seed=7)
-    assert nbr.shape[0] > 4 * 256 and int((nbr[:, 0] >= 0).sum()) > 4 * 64
+    assert nbr.shape[0] > 4 * 512 and int((nbr[:, 0] >= 0).sum()) > 4 * 64
     xf = x.features.float()
     wk = torch.randn(27, 40, 48)
     g = torch.randn(nbr.shape[0], 48)
     prev = torch.get_num_threads()
     results = []
     try:
-        for threads in (1, 2, 3):
+        for threads in (1, 2, 3, 4):
             torch.set_num_threads(threads)
             results.append((torch.ops.sgn.conv_forward(xf, wk, None, nbr, 13, BLOCKED),
                             torch.ops.sgn.conv_weight_grad(xf, g, nbr, 13, BLOCKED)))
