@@ -23,7 +23,8 @@ backward of a fixed gradient of the output: a training step without its loss). M
 rounds, ratios the median of the rounds' ratios. Every timed run also records the CPU time the
 hypervisor stole from the machine meanwhile (``/proc/stat``): on a shared 2-vCPU machine a
 stolen vCPU can add half to a two-thread run, so the two-thread scaling is given over all rounds
-and over the quiet ones (both runs lost at most 5 % of the machine's CPU time to steal). Then one profiled forward + backward of ours at
+and over the quiet ones (both runs lost at most 5 % of the machine's CPU time to steal), and as
+the fastest one-thread run over the fastest two-thread run. Then one profiled forward + backward of ours at
 one thread splits its time: kernel maps, conv kernels (forward, input gradient, weight gradient,
 their rate against this machine's GEMM), BatchNorm / ReLU, other torch ops, and Python (the
 unprofiled wall time less every op's time). Before timing, ours and spconv's outputs are compared
@@ -410,6 +411,7 @@ def main(argv=None) -> int:
                 ratios[f"{mode}_sgn_t1_over_t{args.threads}_quiet"] = (
                     median_ratio([d[one][i] for i in calm], [d[many][i] for i in calm]) if calm else None)
                 ratios[f"{mode}_quiet_rounds"] = len(calm)
+                ratios[f"{mode}_sgn_t1_over_t{args.threads}_best"] = min(d[one]) / min(d[many])
             res["ratios"] = ratios
             if not args.no_breakdown:
                 torch.set_num_threads(1)
@@ -440,11 +442,14 @@ def main(argv=None) -> int:
 
 
 def scaling(ratios: dict, mode: str, threads: int, rounds: int) -> str:
-    """``1.71x, quiet 1.86x (5 of 7)``: our one-thread time over the ``threads``-thread one in all
-    rounds, then in the rounds whose two runs lost little CPU time to steal (``quiet``)."""
+    """``1.71x, quiet 1.86x (5 of 7), best 1.84x``: our one-thread time over the ``threads``-thread
+    one in all rounds, then in the rounds whose two runs lost little CPU time to steal (``quiet``),
+    then the fastest one-thread run over the fastest ``threads``-thread run (a shared machine's
+    noise only ever adds time)."""
     q, n = ratios[f"{mode}_sgn_t1_over_t{threads}_quiet"], ratios[f"{mode}_quiet_rounds"]
     return (f"{ratios[f'{mode}_sgn_t1_over_t{threads}']:.2f}x, quiet "
-            + (f"{q:.2f}x" if q is not None else "-") + f" ({n} of {rounds})")
+            + (f"{q:.2f}x" if q is not None else "-") + f" ({n} of {rounds}), "
+            f"best {ratios[f'{mode}_sgn_t1_over_t{threads}_best']:.2f}x")
 
 
 def print_tables(results: dict, threads: int, rounds: int) -> None:

@@ -23,6 +23,7 @@ def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
             assert len(steal) == 1 and (steal[0] is None or steal[0] >= 0)
             quiet = r["ratios"][f"{mode}_sgn_t1_over_t2_quiet"]
             assert r["ratios"][f"{mode}_quiet_rounds"] in (0, 1) and (quiet is None or quiet > 0)
+            assert r["ratios"][f"{mode}_sgn_t1_over_t2_best"] > 0
         b = r["breakdown_t1"]
         assert b["conv_gflops_per_s"] > 0 and abs(sum(b["seconds"].values()) - b["total_s"]) < 1e-9
         if bench.real is None:
