@@ -51,7 +51,7 @@ sys.path.insert(0, str(REPO))
 import torch  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
-from benchmarks.report import quiet, steal_seconds, write_report  # noqa: E402
+from benchmarks.report import median_ratio, quiet, steal_seconds, write_report  # noqa: E402
 from sgn.sparse import ops as sgn_ops  # noqa: E402
 from tests.compat.spconv_nets import (PartA2UNet, PillarBackbone8x, VoxelBackbone8x, VoxelNeXtBackbone,  # noqa: E402
                                       VoxelResBackbone8x, fill_parameters)
@@ -343,10 +343,6 @@ PARTS = ("kernel maps", "conv forward", "conv input grad", "conv weight grad", "
 
 
 # ------------------------------------------------------------------------------------ main
-def median_ratio(num: list[float], den: list[float]) -> float:
-    return statistics.median(a / b for a, b in zip(num, den))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small scenes, one round, no warm-up (a smoke run)")

@@ -32,7 +32,7 @@ import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
-from benchmarks.report import write_report  # noqa: E402
+from benchmarks.report import median_ratio, write_report  # noqa: E402
 from sgn.sparse import batch_norm  # noqa: E402
 
 LAYERS = [(16, 78000), (32, 40000), (64, 16000), (128, 6000)]  # (channels, rows)
@@ -54,10 +54,6 @@ def layer_step(bn: nn.BatchNorm1d, x: torch.Tensor, grad: torch.Tensor, fused: b
     return step
 
 
-def ratio(num: list[float], den: list[float]) -> float:
-    return statistics.median(a / b for a, b in zip(num, den))
-
-
 def bench_layers(layers, rounds: int, repeats: int) -> list[dict]:
     rows = []
     for c, n in layers:
@@ -76,9 +72,9 @@ def bench_layers(layers, rounds: int, repeats: int) -> list[dict]:
         row = {"channels": c, "rows": n,
                "median_ms": {f"{'fused' if f else 'torch'}_t{t}": statistics.median(v) * 1e3
                              for (f, t), v in times.items()},
-               "torch_over_fused": {f"t{t}": ratio(times[(False, t)], times[(True, t)]) for t in (1, 2)},
-               "fused_t1_over_t2": ratio(times[(True, 1)], times[(True, 2)]),
-               "torch_t1_over_t2": ratio(times[(False, 1)], times[(False, 2)])}
+               "torch_over_fused": {f"t{t}": median_ratio(times[(False, t)], times[(True, t)]) for t in (1, 2)},
+               "fused_t1_over_t2": median_ratio(times[(True, 1)], times[(True, 2)]),
+               "torch_t1_over_t2": median_ratio(times[(False, 1)], times[(False, 2)])}
         rows.append(row)
         print(f"{c:4d} x {n:6d}: torch {row['median_ms']['torch_t1']:.2f} ms / fused "
               f"{row['median_ms']['fused_t1']:.2f} ms = {row['torch_over_fused']['t1']:.2f}x at 1 thread, "
@@ -107,9 +103,9 @@ def bench_networks(names, scenes, rounds: int) -> dict:
         batch_norm.set_enabled(True)
         res = {"what": what, "voxels": int(feats.shape[0]),
                "median_s": {f"{'fused' if f else 'torch'}_t{t}": statistics.median(v) for (f, t), v in times.items()},
-               "torch_over_fused": {f"t{t}": ratio(times[(False, t)], times[(True, t)]) for t in (1, 2)},
-               "t1_over_t2": {"fused": ratio(times[(True, 1)], times[(True, 2)]),
-                              "torch": ratio(times[(False, 1)], times[(False, 2)])}}
+               "torch_over_fused": {f"t{t}": median_ratio(times[(False, t)], times[(True, t)]) for t in (1, 2)},
+               "t1_over_t2": {"fused": median_ratio(times[(True, 1)], times[(True, 2)]),
+                              "torch": median_ratio(times[(False, 1)], times[(False, 2)])}}
         out[name] = res
         m = res["median_s"]
         print(f"{name:12} fwd + bwd: torch BN {m['torch_t1']:.3f} s / fused {m['fused_t1']:.3f} s = "

@@ -1,10 +1,18 @@
-"""What the benchmark scripts share: writing their JSON report, the machine's stolen CPU time."""
+"""What the benchmark scripts share: the median ratio of alternating runs, the machine's stolen
+CPU time, writing their JSON report."""
 
 from __future__ import annotations
 
 import json
 import os
+import statistics
 from pathlib import Path
+
+
+def median_ratio(num: list[float], den: list[float]) -> float:
+    """The median of the rounds' ratios ``num[i] / den[i]`` (runs alternated round by round, so a
+    slow moment hits both sides of a ratio)."""
+    return statistics.median(a / b for a, b in zip(num, den))
 
 
 def steal_seconds() -> float | None:

@@ -12,8 +12,8 @@
 //     outputs, each summed in registers over the offset's pairs in row order, 64 pairs at a time.
 //     Work items are (set of offsets, channel group), and an item walks the map's row chunks in
 //     order, each chunk's pairs of every offset of its set, so the chunk's rows of x and g are
-//     read from cache by all of them (one offset per item streamed all of x and g once per
-//     offset: memory-bound at two threads). Every element of gw has one fixed reduction order,
+//     read from cache by all of them (one offset per item read all of x and g once per offset:
+//     10-20 % slower at one thread). Every element of gw has one fixed reduction order,
 //     so the result is the same for any thread count and any grouping, without partial sums.
 //
 // MR depends on NV (narrow convs get taller blocks: more independent accumulators, each

@@ -1,21 +1,25 @@
-"""benchmarks/report.py: the stolen CPU time and which runs count as quiet."""
+"""benchmarks/report.py: the median ratio, the stolen CPU time and which runs count as quiet."""
 
 from __future__ import annotations
 
 import os
 import sys
 
-import pytest
-
-from benchmarks.report import quiet, steal_seconds
+from benchmarks.report import median_ratio, quiet, steal_seconds
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/stat is Linux's")
 def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
     a = steal_seconds()
     sum(i * i for i in range(200_000))
     b = steal_seconds()
-    assert isinstance(a, float) and 0 <= a <= b
+    if sys.platform.startswith("linux"):  # /proc/stat is Linux's
+        assert isinstance(a, float) and 0 <= a <= b
+    else:
+        assert a is None and b is None
+
+
+def test_median_ratio_is_the_median_of_the_rounds_ratios():
+    assert median_ratio([2.0, 9.0, 3.0], [1.0, 3.0, 2.0]) == 2.0
 
 
 def test_a_run_is_quiet_when_steal_took_at_most_five_percent_of_the_machine():
