@@ -13,8 +13,10 @@
 //     Work items are (set of offsets, channel group), and an item walks the map's row chunks in
 //     order, each chunk's pairs of every offset of its set, so the chunk's rows of x and g are
 //     read from cache by all of them (one offset per item read all of x and g once per offset:
-//     10-20 % slower at one thread). Every element of gw has one fixed reduction order,
-//     so the result is the same for any thread count and any grouping, without partial sums.
+//     10-20 % slower at one thread); one set per thread, balanced by pair count, or where a few
+//     offsets cannot be balanced (3 of a k3 s2 conv along one axis) every offset and an equal
+//     share of the channels per thread. Every element of gw has one fixed reduction order, so
+//     the result is the same for any thread count and any grouping, without partial sums.
 //
 // MR depends on NV (narrow convs get taller blocks: more independent accumulators, each
 // weight or gradient vector used by more rows). Vectors are GCC vector extensions of W floats
@@ -25,7 +27,12 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <memory>
 #include <vector>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "common/vec_cpu.h"
 
@@ -125,12 +132,26 @@ inline int64_t tile_rows(int64_t K, int64_t n_out, int64_t threads) {
 
 // Calls f(c, j) for the active entries j = row[c] >= 0 of one map row, c ascending: a bit mask of
 // the active columns built without branches, then walked bit by bit.
+// Bit c of the result: row[c] >= 0, for c < n <= 64 (SSE2: four entries per compare, the
+// sign bits gathered by movmskps).
+inline __attribute__((always_inline)) uint64_t active_bits(const int32_t* row, int64_t n) {
+  uint64_t bits = 0;
+  int64_t c = 0;
+#if defined(__SSE2__)
+  const __m128i minus1 = _mm_set1_epi32(-1);
+  for (; c + 4 <= n; c += 4) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(row + c));
+    bits |= (uint64_t)_mm_movemask_ps(_mm_castsi128_ps(_mm_cmpgt_epi32(v, minus1))) << c;
+  }
+#endif
+  for (; c < n; ++c) bits |= (uint64_t)(row[c] >= 0) << c;
+  return bits;
+}
+
 template <typename F>
 inline __attribute__((always_inline)) void for_each_active(const int32_t* row, int64_t K, const F& f) {
   for (int64_t c0 = 0; c0 < K; c0 += 64) {
-    const int64_t n = std::min<int64_t>(64, K - c0);
-    uint64_t bits = 0;
-    for (int64_t c = 0; c < n; ++c) bits |= (uint64_t)(row[c0 + c] >= 0) << c;
+    uint64_t bits = active_bits(row + c0, std::min<int64_t>(64, K - c0));
     while (bits) {
       const int64_t c = c0 + __builtin_ctzll(bits);
       bits &= bits - 1;
@@ -184,9 +205,10 @@ void forward(const Kernels& kr, const float* x, const float* w, const float* bia
 // (kListRows rows each) end at end[ch * K + k] (and begin where chunk ch - 1's end).
 struct PairLists {
   std::vector<int64_t> start, end;
-  std::vector<int32_t> rows, cols;
+  std::unique_ptr<int32_t[]> rows, cols;  // default-initialised: the fill writes every entry
   int64_t n_chunks = 0;
 };
+
 
 // Built over fixed chunks of kListRows map rows (counts, then each chunk's place in each
 // offset's list, then the fill): the lists do not depend on the thread count.
@@ -197,9 +219,14 @@ PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const Paralle
   std::vector<int64_t>& pos = pl.end;  // counts, then each chunk's first slot, then its end, per offset
   pos.assign(n_chunks * K, 0);
   parallel_for(n_chunks, [&](int64_t ch) {
-    int64_t* cnt = pos.data() + ch * K;
-    for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i)
-      for_each_active(nbr + i * K, K, [&](int64_t c, int32_t) { ++cnt[c]; });
+    thread_local std::vector<int32_t> cnt;  // int32 lanes: the compare-and-add loop vectorises
+    cnt.assign(K, 0);
+    int32_t* cp = cnt.data();
+    for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i) {
+      const int32_t* row = nbr + i * K;
+      for (int64_t c = 0; c < K; ++c) cp[c] += row[c] >= 0;
+    }
+    std::copy(cp, cp + K, pos.data() + ch * K);
   });
   pl.start.assign(K + 1, 0);
   int64_t total = 0;
@@ -212,15 +239,17 @@ PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const Paralle
     }
   }
   pl.start[K] = total;
-  pl.rows.resize(total);
-  pl.cols.resize(total);
+  pl.rows.reset(new int32_t[total]);  // no zero fill in one thread: the fill below writes every entry
+  pl.cols.reset(new int32_t[total]);
+  int32_t* rows = pl.rows.get();
+  int32_t* cols = pl.cols.get();
   parallel_for(n_chunks, [&](int64_t ch) {
     int64_t* fill = pos.data() + ch * K;
     for (int64_t i = ch * kListRows, e = std::min(n_out, i + kListRows); i < e; ++i)
       for_each_active(nbr + i * K, K, [&](int64_t c, int32_t j) {
         const int64_t f = fill[c]++;
-        pl.rows[f] = (int32_t)i;
-        pl.cols[f] = j;
+        rows[f] = (int32_t)i;
+        cols[f] = j;
       });
   });
   return pl;
@@ -253,6 +282,19 @@ inline std::vector<std::vector<int64_t>> offset_sets(const std::vector<int64_t>&
   return out;
 }
 
+// Whether the heaviest of the sets holds at most 10 % more pairs than an equal share of threads.
+inline bool balanced(const std::vector<std::vector<int64_t>>& sets, const std::vector<int64_t>& start,
+                     int64_t threads) {
+  const int64_t K = (int64_t)start.size() - 1, total = start[K];
+  int64_t heaviest = 0;
+  for (const std::vector<int64_t>& set : sets) {
+    int64_t load = 0;
+    for (int64_t k : set) load += start[k + 1] - start[k];
+    heaviest = std::max(heaviest, load);
+  }
+  return (int64_t)sets.size() >= threads && heaviest * threads * 10 <= total * 11;
+}
+
 // gw [K, cin, cout] += sum_i x[nbr[i, k]]^T g[i], into a zeroed gw (the caller's at::zeros). Work
 // items are (set of offsets, channel group), the heaviest first (the threads take items as they
 // free up); an item walks the row chunks in order and, in each, every offset of its set from
@@ -264,15 +306,22 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
                  int64_t K, int64_t cin, int64_t cout, int64_t threads, const ParallelFor& parallel_for) {
   const int64_t cols = kr.W * kr.NV;
   const int64_t units = (cin + kGroupChannels - 1) / kGroupChannels;
+  const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
   // a set of offsets per thread (each thread one pass over x and g: more sets, more passes, and
   // at two threads no faster), then channel groups of whole kGroupChannels units where the sets
   // are fewer than the threads
   const int64_t n_sets = std::min<int64_t>(K, std::max<int64_t>(threads, 1));
+  std::vector<std::vector<int64_t>> sets = offset_sets(pl.start, K, n_sets);
   int64_t n_groups = 1;
-  while (n_sets * n_groups < threads && units >= 2 * n_groups) n_groups *= 2;
-  const int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
-  const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
-  const std::vector<std::vector<int64_t>> sets = offset_sets(pl.start, K, n_sets);
+  while ((int64_t)sets.size() * n_groups < threads && units >= 2 * n_groups) n_groups *= 2;
+  int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
+  if (threads > 1 && cin >= 8 * threads && !balanced(sets, pl.start, threads)) {
+    // few offsets (a k3 s2 conv along one axis has 3 of unequal sizes): every thread all the
+    // offsets and an equal share of the channels instead (multiples of 4: partial MR blocks)
+    sets = offset_sets(pl.start, K, 1);
+    n_groups = threads;
+    group_ch = ((cin + threads - 1) / threads + 3) / 4 * 4;
+  }
   const int64_t n_items = (int64_t)sets.size() * n_groups;
   parallel_for(n_items, [&](int64_t item) {
     const std::vector<int64_t>& set = sets[item / n_groups];
@@ -287,8 +336,8 @@ void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_
         const int64_t k = set[s], stop = pl.end[ch * K + k], last = pl.start[k + 1];
         for (int64_t& p0 = next[s]; p0 < stop; p0 += kPairChunk) {
           const int64_t np = std::min(kPairChunk, last - p0);
-          const int32_t* rows = pl.rows.data() + p0;
-          const int32_t* cls = pl.cols.data() + p0;
+          const int32_t* rows = pl.rows.get() + p0;
+          const int32_t* cls = pl.cols.get() + p0;
           for (int64_t c0 = 0; c0 < cout; c0 += cols) {
             const int64_t nv = std::min(cols, cout - c0) / kr.W;
             const int64_t MR = kr.wgrad_mr[nv - 1];

@@ -93,19 +93,32 @@ def test_blocked_conv_is_bit_identical_for_any_thread_count():
         torch.set_num_threads(prev)
     for out, gw in results[1:]:
         assert torch.equal(out, results[0][0]) and torch.equal(gw, results[0][1])
-    # few offsets: the weight gradient splits the channels into more groups for more threads
+    # few offsets of unequal pair counts: the weight gradient splits the channels instead, into
+    # equal shares (whole 48-channel units for 8 threads; 64 / 44 / 44 + 40 for 2 / 3 threads)
     dense, x, nbr, k, d, w, b = subm_case(2, (24, 20, 8), 128, 32, (1, 1, 3), 1, 0.3, seed=8)
     xf, g = x.features.float(), torch.randn(nbr.shape[0], 32)
     grads = []
     try:
-        for threads in (1, 8):
+        for threads in (1, 2, 3, 8):
             torch.set_num_threads(threads)
             grads.append(torch.ops.sgn.conv_weight_grad(xf, g, nbr, 1, BLOCKED))
     finally:
         torch.set_num_threads(prev)
-    assert torch.equal(grads[0], grads[1])
+    assert all(torch.equal(grads[0], gw) for gw in grads[1:])
     torch.testing.assert_close(grads[0].double(), reference.conv_weight_grad(xf.double(), g.double(), nbr, 1),
                                rtol=1e-4, atol=1e-4)
+
+
+def test_blocked_weight_grad_on_maps_of_growing_and_shrinking_size():
+    """The pair lists are not zero-filled (every entry is written): maps one after another, larger
+    then smaller, each against the float64 reference."""
+    cases = [subm_case(1, (10, 9, 8), 16, 16, 3, 1, 0.2, seed=11), subm_case(2, (20, 18, 8), 16, 16, 3, 1, 0.4, seed=12),
+             subm_case(1, (6, 5, 4), 16, 16, 3, 1, 0.3, seed=13)]
+    for dense, x, nbr, k, d, w, b in cases:
+        g = torch.randn(nbr.shape[0], 16, dtype=torch.float64)
+        gw = torch.ops.sgn.conv_weight_grad(x.features.float(), g.float(), nbr, 13, BLOCKED)
+        torch.testing.assert_close(gw.double(), reference.conv_weight_grad(x.features, g, nbr, 13), rtol=1e-4,
+                                   atol=1e-4)
 
 
 def test_blocked_conv_with_no_rows_or_no_pairs():
