@@ -20,8 +20,10 @@ Each round times, per backbone and mode, spconv at one thread, ours at one threa
 threads, one after the other (so that a slow moment of a shared machine hits all three); the
 modes are the forward (eval, no grad: inference) and forward + backward (training mode, the
 backward of a fixed gradient of the output: a training step without its loss). Medians over the
-rounds, ratios the median of the rounds' ratios. Every timed run also records the CPU time the
-hypervisor stole from the machine meanwhile (``/proc/stat``): on a shared 2-vCPU machine a
+rounds, ratios the median of the rounds' ratios. Every timed run also records the process's minor
+page faults and the CPU time the hypervisor stole from the machine meanwhile (``/proc/stat``):
+``--malloc keep`` runs with ``sgn.malloc.keep_freed_memory()`` (no page faults on reused memory,
+as the ``sgn`` command runs), the default with glibc's defaults; on a shared 2-vCPU machine a
 stolen vCPU can add half to a two-thread run, so the two-thread scaling is given over all rounds
 and over the quiet ones (both runs lost at most 5 % of the machine's CPU time to steal), and as
 the fastest one-thread run over the fastest two-thread run. Then one profiled forward + backward of ours at
@@ -51,7 +53,8 @@ sys.path.insert(0, str(REPO))
 import torch  # noqa: E402
 
 import sgn.compat.spconv as ours  # noqa: E402
-from benchmarks.report import median_ratio, quiet, steal_seconds, write_report  # noqa: E402
+from benchmarks.report import median_ratio, minor_faults, quiet, steal_seconds, write_report  # noqa: E402
+from sgn.malloc import keep_freed_memory  # noqa: E402
 from sgn.sparse import ops as sgn_ops  # noqa: E402
 from tests.compat.spconv_nets import (PartA2UNet, PillarBackbone8x, VoxelBackbone8x, VoxelNeXtBackbone,  # noqa: E402
                                       VoxelResBackbone8x, fill_parameters)
@@ -351,7 +354,11 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="our second thread count (default 2)")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the profiled breakdown")
     ap.add_argument("--json", default=None, help="JSON path (default benchmarks/results/backbones_t1.json)")
+    ap.add_argument("--malloc", choices=("system", "keep"), default="system",
+                    help="glibc's defaults (what a library user has), or keep freed memory in the process "
+                         "(sgn.malloc.keep_freed_memory(), what the sgn command does): no page faults on reuse")
     args = ap.parse_args(argv)
+    kept = keep_freed_memory() if args.malloc == "keep" else False
     prev_threads = torch.get_num_threads()
     scenes = QUICK_SCENES if args.quick else SCENES
     rounds, warmup = (1, 0) if args.quick else (args.rounds, 1)
@@ -379,21 +386,24 @@ def main(argv=None) -> int:
             times = {mode: {f"{lib}_t{t}": [] for lib, t in runs} for mode in ("forward", "forward_backward")}
             cpu = {mode: {f"{lib}_t1": [] for lib in cases} for mode in times}  # the main thread's CPU time
             steal = {mode: {k: [] for k in d} for mode, d in times.items()}  # the machine's stolen CPU time
+            faults = {mode: {k: [] for k in d} for mode, d in times.items()}  # the process's minor page faults
             for r in range(warmup + rounds):
                 for mode in times:
                     for lib, t in runs:
                         torch.set_num_threads(t)
                         case = cases[lib]
-                        s0 = steal_seconds()
+                        s0, f0 = steal_seconds(), minor_faults()
                         dt, dc = case.infer() if mode == "forward" else case.train_step()
-                        s1 = steal_seconds()
+                        s1, f1 = steal_seconds(), minor_faults()
                         if r >= warmup:
                             times[mode][f"{lib}_t{t}"].append(dt)
                             steal[mode][f"{lib}_t{t}"].append(None if s0 is None else s1 - s0)
+                            faults[mode][f"{lib}_t{t}"].append(None if f0 is None else f1 - f0)
                             if t == 1:
                                 cpu[mode][f"{lib}_t1"].append(dc)
             res = {"what": what, "scene": scene_name, "voxels": int(feats.shape[0]), "grid": scene["shape"],
                    "max_rel_output_difference": agree, "seconds": times, "cpu_seconds": cpu, "steal_seconds": steal,
+                   "minor_faults": faults,
                    "median_s": {m: {k: statistics.median(v) for k, v in d.items()} for m, d in times.items()}}
             ratios = {}
             for mode, d in times.items():
@@ -427,6 +437,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(prev_threads)
     print_tables(results, args.threads, rounds)
     report = {"benchmark": "detector backbones, sgn.compat.spconv against spconv 2.3.8 CPU", "rounds": rounds,
+              "malloc": "keep freed memory (sgn.malloc)" if kept else "glibc defaults",
               "threads": [1, args.threads], "gemm_gflops_per_s_t1": rate / 1e9, "backbones": results,
               "load_average": {"start": load_start, "end": os.getloadavg()},
               "scenes": {k: {kk: vv for kk, vv in v.items()} for k, v in scenes.items()},

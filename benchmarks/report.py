@@ -1,5 +1,5 @@
 """What the benchmark scripts share: the median ratio of alternating runs, the machine's stolen
-CPU time, writing their JSON report."""
+CPU time, the process's page faults, writing their JSON report."""
 
 from __future__ import annotations
 
@@ -26,6 +26,16 @@ def steal_seconds() -> float | None:
         return int(fields[8]) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
+
+
+def minor_faults() -> int | None:
+    """Minor page faults of this process so far (``getrusage``; None where there is none): each is
+    a page the kernel zero-fills on first touch, memory glibc mapped fresh for a large block."""
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return None
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def quiet(steal: float | None, wall: float, max_share: float = 0.05) -> bool:

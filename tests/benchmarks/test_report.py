@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from benchmarks.report import median_ratio, quiet, steal_seconds
+from benchmarks.report import median_ratio, minor_faults, quiet, steal_seconds
 
 
 def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
@@ -16,6 +16,15 @@ def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
         assert isinstance(a, float) and 0 <= a <= b
     else:
         assert a is None and b is None
+
+
+def test_minor_faults_counts_the_pages_a_fresh_block_touches():
+    a = minor_faults()
+    if a is None:  # no getrusage here
+        return
+    block = bytearray(64 << 20)  # 64 MiB: glibc maps it fresh, zero pages touched by the fill below
+    block[::4096] = b"\x01" * len(block[::4096])
+    assert minor_faults() - a >= 1000
 
 
 def test_median_ratio_is_the_median_of_the_rounds_ratios():
