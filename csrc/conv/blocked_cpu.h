@@ -130,8 +130,6 @@ inline int64_t tile_rows(int64_t K, int64_t n_out, int64_t threads) {
   return t;
 }
 
-// Calls f(c, j) for the active entries j = row[c] >= 0 of one map row, c ascending: a bit mask of
-// the active columns built without branches, then walked bit by bit.
 // Bit c of the result: row[c] >= 0, for c < n <= 64 (SSE2: four entries per compare, the
 // sign bits gathered by movmskps).
 inline __attribute__((always_inline)) uint64_t active_bits(const int32_t* row, int64_t n) {
@@ -148,6 +146,8 @@ inline __attribute__((always_inline)) uint64_t active_bits(const int32_t* row, i
   return bits;
 }
 
+// Calls f(c, j) for the active entries j = row[c] >= 0 of one map row, c ascending: a bit mask of
+// the active columns built without branches, then walked bit by bit.
 template <typename F>
 inline __attribute__((always_inline)) void for_each_active(const int32_t* row, int64_t K, const F& f) {
   for (int64_t c0 = 0; c0 < K; c0 += 64) {
@@ -208,7 +208,6 @@ struct PairLists {
   std::unique_ptr<int32_t[]> rows, cols;  // default-initialised: the fill writes every entry
   int64_t n_chunks = 0;
 };
-
 
 // Built over fixed chunks of kListRows map rows (counts, then each chunk's place in each
 // offset's list, then the fill): the lists do not depend on the thread count.
