@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
+from pathlib import Path
 
 from benchmarks.report import median_ratio, minor_faults, quiet, steal_seconds
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
@@ -19,12 +23,22 @@ def test_steal_seconds_reads_the_machine_counter_and_never_goes_back():
 
 
 def test_minor_faults_counts_the_pages_a_fresh_block_touches():
-    a = minor_faults()
-    if a is None:  # no getrusage here
+    """In a fresh process, with glibc's defaults (a test before this one may have made this
+    process keep freed memory, sgn.malloc): a 64 MiB block is mapped fresh, and touching its
+    pages faults them in."""
+    code = ("from benchmarks.report import minor_faults\n"
+            "a = minor_faults()\n"
+            "block = bytearray(64 << 20)\n"
+            "block[::4096] = b'\\x01' * len(block[::4096])\n"
+            "b = minor_faults()\n"
+            "print('none' if a is None else b - a)\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    if out == "none":  # no getrusage here
+        assert minor_faults() is None
         return
-    block = bytearray(64 << 20)  # 64 MiB: glibc maps it fresh, zero pages touched by the fill below
-    block[::4096] = b"\x01" * len(block[::4096])
-    assert minor_faults() - a >= 1000
+    assert int(out) >= 1000
 
 
 def test_median_ratio_is_the_median_of_the_rounds_ratios():
