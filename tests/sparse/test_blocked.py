@@ -94,7 +94,7 @@ def test_blocked_conv_is_bit_identical_for_any_thread_count():
     for out, gw in results[1:]:
         assert torch.equal(out, results[0][0]) and torch.equal(gw, results[0][1])
     # few offsets of unequal pair counts: the weight gradient splits the channels instead, into
-    # equal shares (whole 48-channel units for 8 threads; 64 / 44 / 44 + 40 for 2 / 3 threads)
+    # equal shares in multiples of 4 (64 + 64 for 2 threads, 44 + 44 + 40 for 3, 8 x 16 for 8)
     dense, x, nbr, k, d, w, b = subm_case(2, (24, 20, 8), 128, 32, (1, 1, 3), 1, 0.3, seed=8)
     xf, g = x.features.float(), torch.randn(nbr.shape[0], 32)
     grads = []
