@@ -19,10 +19,25 @@ import ctypes.util
 import os
 import sys
 
-_M_TRIM_THRESHOLD = -1
-_M_MMAP_MAX = -4
+M_TRIM_THRESHOLD = -1  # glibc's malloc.h
+M_MMAP_MAX = -4
 _INT_MAX = 2**31 - 1  # mallopt's value is a C int: the largest trim threshold it takes (2 GiB)
 _done = False
+
+
+def mallopt(param: int, value: int) -> bool:
+    """glibc's ``mallopt(param, value)``; True when glibc took it (False: not glibc). ``value`` is
+    a C int: ctypes would otherwise mask a larger Python int silently (``1 << 40`` once reached
+    glibc as a trim threshold of 0, which trims the heap's top on every free)."""
+    if not -2**31 <= value <= _INT_MAX:
+        raise ValueError(f"mallopt's value is a C int, got {value}")
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.mallopt.restype = ctypes.c_int
+        return libc.mallopt(param, value) == 1
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return False
 
 
 def keep_freed_memory() -> bool:
@@ -32,14 +47,5 @@ def keep_freed_memory() -> bool:
         return True
     if not sys.platform.startswith("linux") or os.environ.get("SGN_CPU_MALLOC", "").lower() == "system":
         return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        # argtypes: ctypes would otherwise mask a Python int to the C int silently (1 << 40 became
-        # a trim threshold of 0, which trims the heap's top on every free)
-        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-        libc.mallopt.restype = ctypes.c_int
-        ok = libc.mallopt(_M_MMAP_MAX, 0) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, _INT_MAX) == 1
-    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
-        return False
-    _done = ok
-    return ok
+    _done = mallopt(M_MMAP_MAX, 0) and mallopt(M_TRIM_THRESHOLD, _INT_MAX)
+    return _done
