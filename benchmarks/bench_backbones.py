@@ -26,7 +26,9 @@ page faults and the CPU time the hypervisor stole from the machine meanwhile (``
 as the ``sgn`` command runs), the default with glibc's defaults; on a shared 2-vCPU machine a
 stolen vCPU can add half to a two-thread run, so the two-thread scaling is given over all rounds
 and over the quiet ones (both runs lost at most 5 % of the machine's CPU time to steal), and as
-the fastest one-thread run over the fastest two-thread run. Then one profiled forward + backward of ours at
+the fastest one-thread run over the fastest two-thread run; each round also times a
+``[4096, 256] @ [256, 256]`` ``torch.mm`` at one and two threads, so the backbones' scaling
+stands beside what the machine's two threads gave a GEMM in the same rounds. Then one profiled forward + backward of ours at
 one thread splits its time: kernel maps, conv kernels (forward, input gradient, weight gradient,
 their rate against this machine's GEMM), BatchNorm / ReLU, other torch ops, and Python (the
 unprofiled wall time less every op's time). Before timing, ours and spconv's outputs are compared
@@ -290,6 +292,18 @@ def gemm_rate(m: int = 4096, n: int = 64, k: int = 64, repeats: int = 50) -> flo
     return statistics.median(rates)
 
 
+def gemm_seconds(a: torch.Tensor, b: torch.Tensor, threads: int, repeats: int = 5) -> float:
+    """The median time of ``a @ b`` at ``threads`` threads (the caller restores the count)."""
+    torch.set_num_threads(threads)
+    torch.mm(a, b)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        torch.mm(a, b)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
 def breakdown(case: Case) -> dict:
     """Where one forward + backward of ``case`` (ours, the current thread count) spends its time,
     from a profiled run: seconds per part (Python: the run's wall time less its ops' times), and
@@ -369,6 +383,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     load_start = os.getloadavg()
     rate = gemm_rate()
+    probe = (torch.randn(4096, 256), torch.randn(256, 256))  # the GEMM each round times beside the backbones
     print(f"GEMM rate {rate / 1e9:.1f} GFLOP/s at 1 thread; " +
           ("spconv 2.3.8 beside sgn" if real is not None else f"spconv absent ({REAL_ERROR}): ours alone"))
     results = {}
@@ -387,8 +402,12 @@ def main(argv=None) -> int:
             cpu = {mode: {f"{lib}_t1": [] for lib in cases} for mode in times}  # the main thread's CPU time
             steal = {mode: {k: [] for k in d} for mode, d in times.items()}  # the machine's stolen CPU time
             faults = {mode: {k: [] for k in d} for mode, d in times.items()}  # the process's minor page faults
+            gemm = {mode: [] for mode in times}  # torch.mm's one-thread time over its two-thread time, per round
             for r in range(warmup + rounds):
                 for mode in times:
+                    g1, g2 = gemm_seconds(*probe, 1), gemm_seconds(*probe, args.threads)
+                    if r >= warmup:
+                        gemm[mode].append(g1 / g2)
                     for lib, t in runs:
                         torch.set_num_threads(t)
                         case = cases[lib]
@@ -403,7 +422,7 @@ def main(argv=None) -> int:
                                 cpu[mode][f"{lib}_t1"].append(dc)
             res = {"what": what, "scene": scene_name, "voxels": int(feats.shape[0]), "grid": scene["shape"],
                    "max_rel_output_difference": agree, "seconds": times, "cpu_seconds": cpu, "steal_seconds": steal,
-                   "minor_faults": faults,
+                   "minor_faults": faults, "gemm_t1_over_tn": gemm,
                    "median_s": {m: {k: statistics.median(v) for k, v in d.items()} for m, d in times.items()}}
             ratios = {}
             for mode, d in times.items():
@@ -418,6 +437,7 @@ def main(argv=None) -> int:
                     median_ratio([d[one][i] for i in calm], [d[many][i] for i in calm]) if calm else None)
                 ratios[f"{mode}_quiet_rounds"] = len(calm)
                 ratios[f"{mode}_sgn_t1_over_t{args.threads}_best"] = min(d[one]) / min(d[many])
+                ratios[f"{mode}_gemm_t1_over_t{args.threads}"] = statistics.median(gemm[mode])
             res["ratios"] = ratios
             if not args.no_breakdown:
                 torch.set_num_threads(1)
@@ -449,14 +469,16 @@ def main(argv=None) -> int:
 
 
 def scaling(ratios: dict, mode: str, threads: int, rounds: int) -> str:
-    """``1.71x, quiet 1.86x (5 of 7), best 1.84x``: our one-thread time over the ``threads``-thread
-    one in all rounds, then in the rounds whose two runs lost little CPU time to steal (``quiet``),
-    then the fastest one-thread run over the fastest ``threads``-thread run (a shared machine's
-    noise only ever adds time)."""
+    """``1.71x, quiet 1.86x (5 of 7), best 1.84x; GEMM 1.80x``: our one-thread time over the
+    ``threads``-thread one in all rounds, then in the rounds whose two runs lost little CPU time to
+    steal (``quiet``), then the fastest one-thread run over the fastest ``threads``-thread run (a
+    shared machine's noise only ever adds time), then the same ratio of a ``torch.mm`` timed in
+    each of those rounds (what the machine's two threads gave a GEMM at those moments)."""
     q, n = ratios[f"{mode}_sgn_t1_over_t{threads}_quiet"], ratios[f"{mode}_quiet_rounds"]
     return (f"{ratios[f'{mode}_sgn_t1_over_t{threads}']:.2f}x, quiet "
             + (f"{q:.2f}x" if q is not None else "-") + f" ({n} of {rounds}), "
-            f"best {ratios[f'{mode}_sgn_t1_over_t{threads}_best']:.2f}x")
+            f"best {ratios[f'{mode}_sgn_t1_over_t{threads}_best']:.2f}x; "
+            f"GEMM {ratios[f'{mode}_gemm_t1_over_t{threads}']:.2f}x")
 
 
 def print_tables(results: dict, threads: int, rounds: int) -> None:

@@ -24,6 +24,7 @@ def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
             quiet = r["ratios"][f"{mode}_sgn_t1_over_t2_quiet"]
             assert r["ratios"][f"{mode}_quiet_rounds"] in (0, 1) and (quiet is None or quiet > 0)
             assert r["ratios"][f"{mode}_sgn_t1_over_t2_best"] > 0
+            assert len(r["gemm_t1_over_tn"][mode]) == 1 and r["ratios"][f"{mode}_gemm_t1_over_t2"] > 0
         b = r["breakdown_t1"]
         assert b["conv_gflops_per_s"] > 0 and abs(sum(b["seconds"].values()) - b["total_s"]) < 1e-9
         if bench.real is None:
@@ -31,4 +32,4 @@ def test_quick_run_times_backbones_and_writes_its_report(tmp_path, capsys):
         else:
             assert r["max_rel_output_difference"] < 1e-4 and r["ratios"]["forward_spconv_over_sgn_t1"] > 0
     text = capsys.readouterr().out
-    assert "| backbone |" in text and "kernel maps" in text and "quiet" in text
+    assert "| backbone |" in text and "kernel maps" in text and "quiet" in text and "GEMM" in text
