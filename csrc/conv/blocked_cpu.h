@@ -118,7 +118,6 @@ inline bool usable(int64_t cout) {
 }
 
 constexpr int64_t kPairChunk = 64;   // weight gradient: pairs per pass (their rows stay in cache across blocks)
-constexpr int64_t kGroupChannels = 48;  // weight gradient: channel groups in multiples of every MR
 constexpr int64_t kListRows = 512;   // weight gradient: map rows per chunk (list build, and the walk's cache window)
 
 // Output rows per forward tile: 512, fewer for large kernels (the tile's lists hold K x rows), and
@@ -254,10 +253,22 @@ PairLists pair_lists(const int32_t* nbr, int64_t n_out, int64_t K, const Paralle
   return pl;
 }
 
-// The offsets 0 .. K-1 in n_sets sets of about equal pair counts (the largest offset first into
-// the lightest set, ties to the lower set; deterministic), each set's offsets ascending, the
-// heaviest set first.
-inline std::vector<std::vector<int64_t>> offset_sets(const std::vector<int64_t>& start, int64_t K, int64_t n_sets) {
+// The offsets 0 .. K-1 in sets of about equal pair counts (the largest offset first into the
+// lightest of n_sets sets, ties to the lower set; deterministic), each set's offsets ascending,
+// the heaviest set first; empty sets dropped.
+struct OffsetSets {
+  std::vector<std::vector<int64_t>> sets;
+  std::vector<int64_t> loads;  // each set's pairs
+  // whether there are at least `threads` sets and the heaviest holds at most 10 % more pairs
+  // than an equal share of `threads`
+  bool balanced(int64_t threads) const {
+    int64_t total = 0;
+    for (int64_t l : loads) total += l;
+    return (int64_t)sets.size() >= threads && !loads.empty() && loads[0] * threads * 10 <= total * 11;
+  }
+};
+
+inline OffsetSets offset_sets(const std::vector<int64_t>& start, int64_t K, int64_t n_sets) {
   std::vector<int64_t> by_size(K);
   for (int64_t k = 0; k < K; ++k) by_size[k] = k;
   auto size = [&](int64_t k) { return start[k + 1] - start[k]; };
@@ -272,26 +283,14 @@ inline std::vector<std::vector<int64_t>> offset_sets(const std::vector<int64_t>&
   std::vector<int64_t> order(n_sets);
   for (int64_t s = 0; s < n_sets; ++s) order[s] = s;
   std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return load[a] > load[b]; });
-  std::vector<std::vector<int64_t>> out;
+  OffsetSets out;
   for (int64_t s : order)
     if (!sets[s].empty()) {
       std::sort(sets[s].begin(), sets[s].end());
-      out.push_back(std::move(sets[s]));
+      out.sets.push_back(std::move(sets[s]));
+      out.loads.push_back(load[s]);
     }
   return out;
-}
-
-// Whether the heaviest of the sets holds at most 10 % more pairs than an equal share of threads.
-inline bool balanced(const std::vector<std::vector<int64_t>>& sets, const std::vector<int64_t>& start,
-                     int64_t threads) {
-  const int64_t K = (int64_t)start.size() - 1, total = start[K];
-  int64_t heaviest = 0;
-  for (const std::vector<int64_t>& set : sets) {
-    int64_t load = 0;
-    for (int64_t k : set) load += start[k + 1] - start[k];
-    heaviest = std::max(heaviest, load);
-  }
-  return (int64_t)sets.size() >= threads && heaviest * threads * 10 <= total * 11;
 }
 
 // gw [K, cin, cout] += sum_i x[nbr[i, k]]^T g[i], into a zeroed gw (the caller's at::zeros). Work
@@ -304,23 +303,20 @@ template <typename ParallelFor>
 void weight_grad(const Kernels& kr, const float* x, const float* g, const int32_t* nbr, float* gw, int64_t n_out,
                  int64_t K, int64_t cin, int64_t cout, int64_t threads, const ParallelFor& parallel_for) {
   const int64_t cols = kr.W * kr.NV;
-  const int64_t units = (cin + kGroupChannels - 1) / kGroupChannels;
   const PairLists pl = pair_lists(nbr, n_out, K, parallel_for);
-  // a set of offsets per thread (each thread one pass over x and g: more sets, more passes, and
-  // at two threads no faster), then channel groups of whole kGroupChannels units where the sets
-  // are fewer than the threads
-  const int64_t n_sets = std::min<int64_t>(K, std::max<int64_t>(threads, 1));
-  std::vector<std::vector<int64_t>> sets = offset_sets(pl.start, K, n_sets);
-  int64_t n_groups = 1;
-  while ((int64_t)sets.size() * n_groups < threads && units >= 2 * n_groups) n_groups *= 2;
-  int64_t group_ch = (units + n_groups - 1) / n_groups * kGroupChannels;
-  if (threads > 1 && cin >= 8 * threads && !balanced(sets, pl.start, threads)) {
-    // few offsets (a k3 s2 conv along one axis has 3 of unequal sizes): every thread all the
-    // offsets and an equal share of the channels instead (multiples of 4: partial MR blocks)
-    sets = offset_sets(pl.start, K, 1);
+  // One split rule. A set of offsets per thread when the sets balance (each thread one pass over
+  // x and g: more sets, more passes, and at two threads no faster). Where they do not (a k3 s2
+  // conv along one axis has 3 offsets of unequal sizes; a 1x1 conv has one), every thread takes
+  // all the offsets and an equal share of the channels (multiples of 4: partial MR blocks), if
+  // the shares are worth splitting; else the sets as they are.
+  OffsetSets os = offset_sets(pl.start, K, std::min<int64_t>(K, std::max<int64_t>(threads, 1)));
+  int64_t n_groups = 1, group_ch = cin;
+  if (threads > 1 && cin >= 8 * threads && !os.balanced(threads)) {
+    os = offset_sets(pl.start, K, 1);
     n_groups = threads;
     group_ch = ((cin + threads - 1) / threads + 3) / 4 * 4;
   }
+  const std::vector<std::vector<int64_t>>& sets = os.sets;
   const int64_t n_items = (int64_t)sets.size() * n_groups;
   parallel_for(n_items, [&](int64_t item) {
     const std::vector<int64_t>& set = sets[item / n_groups];
