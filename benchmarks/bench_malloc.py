@@ -35,7 +35,7 @@ from sgn.engine.profiling import bench_models, timed_forward  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 # the trim threshold of each setting (M_MMAP_MAX is 0 in both)
-SETTINGS = {"trim_0": 0, "kept": 2**31 - 1}
+SETTINGS = {"trim_0": 0, "kept": malloc.KEPT_TRIM_THRESHOLD}
 
 
 def forward(model, batch) -> tuple[float, int]:

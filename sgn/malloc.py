@@ -21,7 +21,8 @@ import sys
 
 M_TRIM_THRESHOLD = -1  # glibc's malloc.h
 M_MMAP_MAX = -4
-_INT_MAX = 2**31 - 1  # mallopt's value is a C int: the largest trim threshold it takes (2 GiB)
+_INT_MAX = 2**31 - 1  # mallopt's value is a C int
+KEPT_TRIM_THRESHOLD = _INT_MAX  # what keep_freed_memory sets: the largest a C int holds (2 GiB)
 _done = False
 
 
@@ -47,5 +48,5 @@ def keep_freed_memory() -> bool:
         return True
     if not sys.platform.startswith("linux") or os.environ.get("SGN_CPU_MALLOC", "").lower() == "system":
         return False
-    _done = mallopt(M_MMAP_MAX, 0) and mallopt(M_TRIM_THRESHOLD, _INT_MAX)
+    _done = mallopt(M_MMAP_MAX, 0) and mallopt(M_TRIM_THRESHOLD, KEPT_TRIM_THRESHOLD)
     return _done

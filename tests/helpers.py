@@ -8,13 +8,20 @@ Every test module imports them one way, ``from tests.helpers import ...``; the
 from __future__ import annotations
 
 import copy
+import platform
+import sys
 from pathlib import Path
 
+import pytest
 import torch
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
 TINY_CONFIG = REPO / "configs" / "sgn_tiny.yaml"
+# sgn.malloc's settings are glibc's mallopt: the tests of their effect run on Linux with glibc
+# (CI's machine) and nowhere else, where keep_freed_memory is a no-op that returns False
+GLIBC_ONLY = pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc",
+                                reason="glibc's mallopt: Linux with glibc only")
 
 
 # ---- sparse volumes (tests/sparse) ----

@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-import pytest
+from tests.helpers import GLIBC_ONLY
 
 CHECK = "from sgn.malloc import keep_freed_memory; print(keep_freed_memory())"
 
@@ -21,12 +21,8 @@ def run(env_value: str | None, script: str = CHECK) -> str:
                           check=True).stdout.strip()
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+@GLIBC_ONLY
 def test_keep_freed_memory_applies_on_glibc_and_opts_out_with_the_env_variable():
-    import platform
-
-    if platform.libc_ver()[0] != "glibc":
-        pytest.skip("not glibc")
     assert run(None) == "True"
     assert run("system") == "False"
 
@@ -54,17 +50,13 @@ def faults_of_a_reused_block(env_value: str | None) -> tuple[str, list[int]]:
     return out[0], [int(v) for v in out[1:]]
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+@GLIBC_ONLY
 def test_a_freed_block_is_reused_without_page_faults():
     # A block of the size just freed comes back from memory already touched: no fresh pages.
     # (The trim threshold once reached glibc as 0, masked from 1 << 40 to a C int: every free
     # then trimmed the heap's top, and each reused block cost all its page faults again.)
     # Plain malloc: torch's 64-byte aligned blocks (posix_memalign) ask glibc 2.36 for a little
     # more than the block freed, so whether one is reused depends on the heap's layout.
-    import platform
-
-    if platform.libc_ver()[0] != "glibc":
-        pytest.skip("not glibc")
     applied, faults = faults_of_a_reused_block(None)
     assert applied == "True"
     assert max(faults) < 64, f"page faults for a reused 4, 64, 256 MiB block: {faults}"

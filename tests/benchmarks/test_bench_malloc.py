@@ -4,17 +4,13 @@ settings, which no test process should inherit) and shows what the trimmed heap 
 from __future__ import annotations
 
 import json
-import platform
 import subprocess
 import sys
 
-import pytest
-
-from tests.helpers import REPO
+from tests.helpers import GLIBC_ONLY, REPO
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc",
-                    reason="glibc's mallopt: Linux with glibc only")
+@GLIBC_ONLY
 def test_quick_run_alternates_the_settings_and_counts_the_page_faults(tmp_path):
     out = tmp_path / "malloc.json"
     proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_malloc.py"), "--quick", "--threads", "1",
